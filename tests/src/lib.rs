@@ -1,0 +1,1 @@
+//! Helpers shared by the workspace-level integration tests in `tests/tests/`.
