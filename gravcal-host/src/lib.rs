@@ -3,4 +3,12 @@
 //! | module | what |
 //! |---|---|
 //! | [`atomic`] | write-to-temporary-then-rename output files |
+//! | [`imu_csv`] | IMU streams as CSV, columns found by name |
+//! | [`prior`] | the Mahony gravity prior over a stream, and its output file |
+//! | [`prior_eval`] | scoring the prior against simulated, motion-capture or phone references |
+//! | [`stats`] | mean / median / P90 / P95 of angular errors |
 pub mod atomic;
+pub mod imu_csv;
+pub mod prior;
+pub mod prior_eval;
+pub mod stats;

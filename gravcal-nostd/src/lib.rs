@@ -16,5 +16,8 @@
 #![warn(missing_docs)]
 
 pub mod geometry;
+pub mod mahony;
+mod math;
+pub mod procrustes;
 
 pub use nalgebra;

@@ -1,0 +1,2 @@
+//! The subcommands of the `gravcal` binary, one file each.
+pub mod prior;

@@ -1,0 +1,633 @@
+//! The Mahony explicit complementary filter (Mahony, Hamel, Pflimlin, "Nonlinear complementary
+//! filters on the special orthogonal group", IEEE TAC 2008), as the GravCal paper uses it for its
+//! IMU gravity prior (section 3.3), with the acceleration rejection of x-io Fusion on top.
+//!
+//! State: a unit quaternion `q` (IMU body → Z-up world) and a gyro-bias estimate `b̂`. Per sample,
+//! with `v̂ = Rᵀ e_z` the estimated up direction in the body frame and `v = a/|a|` the measured one
+//! (an accelerometer at rest reads +g on the up axis):
+//!
+//! ```text
+//! ω_mes = v × v̂                       (the attitude error, rad)
+//! ḃ̂    = −k_I ω_mes                   (integral action: bias estimate)
+//! q̇    = ½ q ⊗ (ω_gyro − b̂ + k_P ω_mes)
+//! ```
+//!
+//! integrated with a first-order step and renormalisation at each sample's own `dt`.
+//!
+//! Beyond the paper:
+//! - **Initialisation**: `q` is set from the first valid accelerometer sample (yaw 0), then for
+//!   `init_period_s` the proportional gain ramps down from `init_kp` to `kp` so a wrong start
+//!   converges in a fraction of a second (flag `initialising`).
+//! - **Acceleration rejection** (x-io Fusion): when the measured direction disagrees with the
+//!   estimate by more than `accel_rejection_deg`, the accelerometer is ignored for that sample
+//!   (flag `accel_ignored`) and only the gyro propagates. A recovery trigger counts rejected
+//!   time up and accepted time down nine times faster (as Fusion does); when it reaches
+//!   `recovery_timeout_s` the filter assumes its own estimate is the wrong one and uses the
+//!   accelerometer whatever it says until the trigger has drained (flag `recovering`).
+//!
+//! Robustness: every sample is validated before it can touch the state. A non-finite, zero-norm
+//! or out-of-range sample, or a `dt` that is not in `(0, max_dt_s]`, returns a [`SampleError`] and
+//! leaves the state exactly as it was, so the state can never become NaN.
+//!
+//! Settings were tuned on real data; see [`MahonySettings`] for the values and why.
+
+use nalgebra::{Quaternion, Unit, UnitQuaternion, Vector3};
+
+use crate::geometry::{UnitVec3, Vec3};
+use crate::math::sqrtf;
+
+/// Standard gravity, m/s².
+pub const STANDARD_GRAVITY: f32 = 9.80665;
+
+/// Filter settings. All rates in rad/s, angles in degrees, times in seconds.
+///
+/// | setting | default | why |
+/// |---|---|---|
+/// | `kp` | 0.5 | chosen by `gravcal tune-prior` on real validation trials (BROAD 02, 07, 10, 24; Tyrex AR, texting, phoning, front pocket of both iPhones; README "Choosing the defaults"): 0.25 drifts with the phone gyros, 2 follows linear acceleration |
+/// | `ki` | 0.1 | same search; the bias loop's slow pole is ≈ `ki/kp` = 0.2 s⁻¹ with damping ≈ 0.8, so a constant bias is learnt in well under a minute |
+/// | `accel_rejection_deg` | 0 (off) | on the validation trials rejection at 20° or 40° changed the error by < 0.01°, so the simpler filter is the default; turn it on (20° is a good value) for vehicles with sustained accelerations (see the burst test) |
+/// | `rejection_lpf_s` | 0.2 | the rejection test looks at the accelerometer direction low-passed in the world frame, so vibration (BROAD trial 27) and impacts do not starve the filter of its correction |
+/// | `recovery_timeout_s` | 5 | after 5 s (net) of continuous disagreement the estimate is more likely wrong than the accelerometer |
+/// | `init_period_s` | 1 | with `init_kp` = 10 the start converges within a second |
+/// | `init_kp` | 10 | |
+/// | `gravity_m_s2` | 9.80665 | only used for the non-gravity ratio |
+/// | `max_gyro_rad_s` | 70 | 4000 °/s, the largest range of common MEMS gyros; anything larger is a corrupt sample |
+/// | `max_accel_m_s2` | 2000 | about 200 g (high-g parts); anything larger is a corrupt sample |
+/// | `min_accel_m_s2` | 0.01 | below this (free fall, a zeroed sample) the accelerometer has no direction |
+/// | `max_dt_s` | 1 | a longer gap cannot be bridged by one integration step |
+/// | `max_bias_rad_s` | 0.2 | anti-windup: no healthy MEMS gyro has a larger bias (≈ 11 °/s) |
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MahonySettings {
+    /// Proportional gain `k_P`, rad/s per rad of attitude error.
+    pub kp: f32,
+    /// Integral gain `k_I`, rad/s² per rad of attitude error; 0 disables bias estimation.
+    pub ki: f32,
+    /// Acceleration-rejection threshold in degrees; 0 disables rejection.
+    pub accel_rejection_deg: f32,
+    /// Time constant of the low-pass filter on the world-frame accelerometer direction that the
+    /// rejection test looks at, seconds; 0 tests each raw sample.
+    pub rejection_lpf_s: f32,
+    /// Net time of rejection after which the filter trusts the accelerometer again, seconds.
+    pub recovery_timeout_s: f32,
+    /// Length of the high-gain start, seconds; 0 disables it.
+    pub init_period_s: f32,
+    /// Proportional gain at the very start of the initialisation ramp.
+    pub init_kp: f32,
+    /// Gravity magnitude for the non-gravity ratio, m/s².
+    pub gravity_m_s2: f32,
+    /// Largest plausible gyro magnitude, rad/s.
+    pub max_gyro_rad_s: f32,
+    /// Largest plausible accelerometer magnitude, m/s².
+    pub max_accel_m_s2: f32,
+    /// Smallest accelerometer magnitude that still has a direction, m/s².
+    pub min_accel_m_s2: f32,
+    /// Largest accepted time step, seconds.
+    pub max_dt_s: f32,
+    /// Bound on each component of the bias estimate, rad/s.
+    pub max_bias_rad_s: f32,
+}
+
+impl Default for MahonySettings {
+    fn default() -> Self {
+        Self {
+            kp: 0.5,
+            ki: 0.1,
+            accel_rejection_deg: 0.0,
+            rejection_lpf_s: 0.2,
+            recovery_timeout_s: 5.0,
+            init_period_s: 1.0,
+            init_kp: 10.0,
+            gravity_m_s2: STANDARD_GRAVITY,
+            max_gyro_rad_s: 70.0,
+            max_accel_m_s2: 2000.0,
+            min_accel_m_s2: 0.01,
+            max_dt_s: 1.0,
+            max_bias_rad_s: 0.2,
+        }
+    }
+}
+
+/// Why a sample was rejected. The filter state is unchanged after any of these.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SampleError {
+    /// A gyro component is NaN or infinite.
+    NonFiniteGyro,
+    /// An accelerometer component is NaN or infinite.
+    NonFiniteAccel,
+    /// The accelerometer magnitude is below `min_accel_m_s2`: no direction to correct with.
+    ZeroNormAccel,
+    /// The gyro magnitude exceeds `max_gyro_rad_s`.
+    GyroOutOfRange,
+    /// The accelerometer magnitude exceeds `max_accel_m_s2`.
+    AccelOutOfRange,
+    /// `dt` is NaN, ≤ 0 or above `max_dt_s`.
+    BadDt,
+    /// The settings themselves are invalid (non-finite or negative gains, ...).
+    BadSettings,
+}
+
+impl core::fmt::Display for SampleError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(match self {
+            Self::NonFiniteGyro => "gyro sample is not finite",
+            Self::NonFiniteAccel => "accelerometer sample is not finite",
+            Self::ZeroNormAccel => "accelerometer sample has (near) zero norm",
+            Self::GyroOutOfRange => "gyro magnitude above the plausible range",
+            Self::AccelOutOfRange => "accelerometer magnitude above the plausible range",
+            Self::BadDt => "time step is not in (0, max_dt_s]",
+            Self::BadSettings => "filter settings are invalid",
+        })
+    }
+}
+
+impl core::error::Error for SampleError {}
+
+/// What the filter is doing, per update.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct MahonyFlags {
+    /// Within the high-gain initialisation period.
+    pub initialising: bool,
+    /// The accelerometer was ignored in this update (acceleration rejection).
+    pub accel_ignored: bool,
+    /// Rejection lasted past the timeout: the accelerometer is trusted until it agrees again.
+    pub recovering: bool,
+}
+
+impl MahonyFlags {
+    /// The flags as a bit set: 1 = initialising, 2 = accelerometer ignored, 4 = recovering.
+    pub fn bits(&self) -> u8 {
+        (self.initialising as u8)
+            | ((self.accel_ignored as u8) << 1)
+            | ((self.recovering as u8) << 2)
+    }
+}
+
+/// The filter's answer after one accepted sample.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MahonyOutput {
+    /// Orientation estimate, IMU body → Z-up world.
+    pub q_body_to_world: UnitQuaternion<f32>,
+    /// Gravity direction in the body frame, `g_imu = −v̂_up` (unit).
+    pub g_body: UnitVec3,
+    /// Gyro-bias estimate, rad/s, body frame.
+    pub gyro_bias_rad_s: Vec3,
+    /// Non-gravity ratio `r = |a| / g − 1` of this sample (signed).
+    pub nongravity_ratio: f32,
+    /// What the filter did.
+    pub flags: MahonyFlags,
+}
+
+/// The Mahony filter. `Copy`, 60-odd bytes, no allocation.
+#[derive(Clone, Copy, Debug)]
+pub struct Mahony {
+    settings: MahonySettings,
+    /// cos of the rejection threshold, cached (`-2` when rejection is off: never rejects).
+    cos_reject: f32,
+    /// Quaternion components (w, x, y, z), body → world. Always unit and finite.
+    q: [f32; 4],
+    bias: [f32; 3],
+    initialised: bool,
+    /// Time since initialisation, saturates at `init_period_s`.
+    t_init_s: f32,
+    /// Low-passed accelerometer direction in the world frame (for the rejection test only).
+    f_world: [f32; 3],
+    /// Recovery trigger, s: grows by dt while rejecting, shrinks by 9·dt while accepting.
+    rejected_s: f32,
+    recovering: bool,
+}
+
+impl Default for Mahony {
+    fn default() -> Self {
+        Self::new(MahonySettings::default())
+    }
+}
+
+impl Mahony {
+    /// A filter with `settings`; it initialises itself from the first valid sample.
+    ///
+    /// Invalid settings (non-finite or negative values) make every update return
+    /// [`SampleError::BadSettings`]; check them up front with [`MahonySettings::validate`].
+    pub fn new(settings: MahonySettings) -> Self {
+        let cos_reject = if settings.accel_rejection_deg > 0.0 {
+            libm::cosf(settings.accel_rejection_deg.to_radians())
+        } else {
+            -2.0
+        };
+        Self {
+            settings,
+            cos_reject,
+            q: [1.0, 0.0, 0.0, 0.0],
+            bias: [0.0; 3],
+            initialised: false,
+            t_init_s: 0.0,
+            f_world: [0.0, 0.0, 1.0],
+            rejected_s: 0.0,
+            recovering: false,
+        }
+    }
+
+    /// The settings in use.
+    pub fn settings(&self) -> &MahonySettings {
+        &self.settings
+    }
+
+    /// Forgets the state; the next valid sample initialises the filter again.
+    pub fn reset(&mut self) {
+        *self = Self::new(self.settings);
+    }
+
+    /// Whether a valid sample has initialised the filter.
+    pub fn is_initialised(&self) -> bool {
+        self.initialised
+    }
+
+    /// Current orientation estimate, body → world.
+    pub fn quaternion(&self) -> UnitQuaternion<f32> {
+        let [w, x, y, z] = self.q;
+        UnitQuaternion::new_unchecked(Quaternion::new(w, x, y, z))
+    }
+
+    /// Current gyro-bias estimate, rad/s.
+    pub fn gyro_bias(&self) -> Vec3 {
+        Vector3::new(self.bias[0], self.bias[1], self.bias[2])
+    }
+
+    /// Starts from a known orientation and bias instead of the first accelerometer sample
+    /// (skips the initialisation ramp). Rejected if not finite.
+    pub fn set_state(
+        &mut self,
+        q_body_to_world: &UnitQuaternion<f32>,
+        gyro_bias_rad_s: &Vec3,
+    ) -> Result<(), SampleError> {
+        let q = [
+            q_body_to_world.w,
+            q_body_to_world.i,
+            q_body_to_world.j,
+            q_body_to_world.k,
+        ];
+        let n = sqrtf(q.iter().map(|v| v * v).sum::<f32>());
+        if !n.is_finite() || n < 0.5 || gyro_bias_rad_s.iter().any(|v| !v.is_finite()) {
+            return Err(SampleError::NonFiniteGyro);
+        }
+        self.q = q.map(|v| v / n);
+        self.bias = [gyro_bias_rad_s.x, gyro_bias_rad_s.y, gyro_bias_rad_s.z];
+        self.initialised = true;
+        self.t_init_s = self.settings.init_period_s;
+        self.f_world = [0.0, 0.0, 1.0];
+        self.rejected_s = 0.0;
+        self.recovering = false;
+        Ok(())
+    }
+
+    /// One filter step with a gyro sample (rad/s), an accelerometer sample (specific force,
+    /// m/s²) and the time since the previous sample (s).
+    ///
+    /// The first accepted sample initialises the orientation from the accelerometer (its `dt` is
+    /// not integrated). On `Err` the state is untouched.
+    pub fn update(
+        &mut self,
+        gyro_rad_s: &Vec3,
+        accel_m_s2: &Vec3,
+        dt_s: f32,
+    ) -> Result<MahonyOutput, SampleError> {
+        let s = &self.settings;
+        let (gx, gy, gz) = (gyro_rad_s.x, gyro_rad_s.y, gyro_rad_s.z);
+        let (ax, ay, az) = (accel_m_s2.x, accel_m_s2.y, accel_m_s2.z);
+        if !(gx.is_finite() && gy.is_finite() && gz.is_finite()) {
+            return Err(SampleError::NonFiniteGyro);
+        }
+        if !(ax.is_finite() && ay.is_finite() && az.is_finite()) {
+            return Err(SampleError::NonFiniteAccel);
+        }
+        // Component bounds first, so that the squared norms below cannot overflow.
+        let gmax = s.max_gyro_rad_s;
+        if gx.abs() > gmax || gy.abs() > gmax || gz.abs() > gmax {
+            return Err(SampleError::GyroOutOfRange);
+        }
+        let amax = s.max_accel_m_s2;
+        if ax.abs() > amax || ay.abs() > amax || az.abs() > amax {
+            return Err(SampleError::AccelOutOfRange);
+        }
+        if gx * gx + gy * gy + gz * gz > gmax * gmax {
+            return Err(SampleError::GyroOutOfRange);
+        }
+        let a_norm2 = ax * ax + ay * ay + az * az;
+        if a_norm2 > amax * amax {
+            return Err(SampleError::AccelOutOfRange);
+        }
+        if a_norm2 < s.min_accel_m_s2 * s.min_accel_m_s2 {
+            return Err(SampleError::ZeroNormAccel);
+        }
+        // `!(dt > 0)` also catches NaN.
+        if !(dt_s > 0.0 && dt_s <= s.max_dt_s) {
+            return Err(SampleError::BadDt);
+        }
+        if !s.kp.is_finite() || s.kp < 0.0 || !s.ki.is_finite() || s.ki < 0.0 {
+            return Err(SampleError::BadSettings);
+        }
+        let a_norm = sqrtf(a_norm2);
+        let inv_a = 1.0 / a_norm;
+        let (vx, vy, vz) = (ax * inv_a, ay * inv_a, az * inv_a);
+        let nongravity_ratio = a_norm / s.gravity_m_s2 - 1.0;
+
+        if !self.initialised {
+            self.init_from_up(vx, vy, vz);
+            return Ok(self.output(nongravity_ratio, false));
+        }
+
+        let [qw, qx, qy, qz] = self.q;
+        // Estimated up direction in the body frame: third row of R(q).
+        let ux = 2.0 * (qx * qz - qw * qy);
+        let uy = 2.0 * (qy * qz + qw * qx);
+        let uz = qw * qw - qx * qx - qy * qy + qz * qz;
+
+        let initialising = self.t_init_s < s.init_period_s;
+        // The rejection test: does the measured up direction, low-passed in the world frame,
+        // agree with world up? Low-passing in the world frame averages out vibration and
+        // short impacts without lagging behind rotation (which a body-frame low-pass would).
+        let agrees = if self.cos_reject < -1.0 || initialising {
+            true
+        } else {
+            // World components of v: rows of R(q) times v; the z row is the estimated up.
+            let wx = (1.0 - 2.0 * (qy * qy + qz * qz)) * vx
+                + 2.0 * (qx * qy - qw * qz) * vy
+                + 2.0 * (qx * qz + qw * qy) * vz;
+            let wy = 2.0 * (qx * qy + qw * qz) * vx
+                + (1.0 - 2.0 * (qx * qx + qz * qz)) * vy
+                + 2.0 * (qy * qz - qw * qx) * vz;
+            let wz = ux * vx + uy * vy + uz * vz;
+            let alpha = dt_s / (s.rejection_lpf_s + dt_s);
+            let f = &mut self.f_world;
+            f[0] += alpha * (wx - f[0]);
+            f[1] += alpha * (wy - f[1]);
+            f[2] += alpha * (wz - f[2]);
+            let n = sqrtf(f[0] * f[0] + f[1] * f[1] + f[2] * f[2]);
+            f[2] >= self.cos_reject * n
+        };
+        let use_accel = if initialising {
+            true
+        } else {
+            let timeout = s.recovery_timeout_s;
+            self.rejected_s = if agrees {
+                (self.rejected_s - 9.0 * dt_s).max(0.0)
+            } else {
+                (self.rejected_s + dt_s).min(timeout)
+            };
+            if self.rejected_s >= timeout && !agrees {
+                self.recovering = true;
+            } else if self.rejected_s <= 0.0 {
+                self.recovering = false;
+            }
+            agrees || self.recovering
+        };
+
+        let (mut wx, mut wy, mut wz) = (gx - self.bias[0], gy - self.bias[1], gz - self.bias[2]);
+        if use_accel {
+            // ω_mes = v × v̂
+            let ex = vy * uz - vz * uy;
+            let ey = vz * ux - vx * uz;
+            let ez = vx * uy - vy * ux;
+            let kp = if initialising {
+                let frac = self.t_init_s / s.init_period_s;
+                s.init_kp + (s.kp - s.init_kp) * frac
+            } else {
+                s.kp
+            };
+            if !initialising && s.ki > 0.0 {
+                let k = s.ki * dt_s;
+                let bmax = s.max_bias_rad_s;
+                self.bias[0] = (self.bias[0] - k * ex).clamp(-bmax, bmax);
+                self.bias[1] = (self.bias[1] - k * ey).clamp(-bmax, bmax);
+                self.bias[2] = (self.bias[2] - k * ez).clamp(-bmax, bmax);
+            }
+            wx += kp * ex;
+            wy += kp * ey;
+            wz += kp * ez;
+        }
+        if initialising {
+            self.t_init_s = (self.t_init_s + dt_s).min(s.init_period_s);
+        }
+
+        // q ← normalize(q + ½ dt q ⊗ (0, ω)). The norm is ≥ 1 before normalising, so this cannot
+        // divide by zero; all inputs are bounded, so it cannot overflow.
+        let h = 0.5 * dt_s;
+        let (hx, hy, hz) = (wx * h, wy * h, wz * h);
+        let nw = qw - qx * hx - qy * hy - qz * hz;
+        let nx = qx + qw * hx + qy * hz - qz * hy;
+        let ny = qy + qw * hy - qx * hz + qz * hx;
+        let nz = qz + qw * hz + qx * hy - qy * hx;
+        let inv_n = 1.0 / sqrtf(nw * nw + nx * nx + ny * ny + nz * nz);
+        self.q = [nw * inv_n, nx * inv_n, ny * inv_n, nz * inv_n];
+        Ok(self.output(nongravity_ratio, !use_accel))
+    }
+
+    /// Propagates with the gyro alone (e.g. in free fall, where the accelerometer reads ~0).
+    pub fn update_gyro_only(
+        &mut self,
+        gyro_rad_s: &Vec3,
+        dt_s: f32,
+    ) -> Result<MahonyOutput, SampleError> {
+        // Reuse the validated path with rejection forced: an "accelerometer" equal to the
+        // current up estimate produces zero correction and leaves the bias alone.
+        if !self.initialised {
+            return Err(SampleError::ZeroNormAccel);
+        }
+        let up = crate::geometry::up_in_body(&self.quaternion()) * self.settings.gravity_m_s2;
+        let saved = (
+            self.t_init_s,
+            self.f_world,
+            self.rejected_s,
+            self.recovering,
+        );
+        let out = self.update(gyro_rad_s, &up, dt_s);
+        (
+            self.t_init_s,
+            self.f_world,
+            self.rejected_s,
+            self.recovering,
+        ) = saved;
+        out.map(|mut o| {
+            o.flags.accel_ignored = true;
+            // Free fall: |a| = 0, so r = 0/g − 1.
+            o.nongravity_ratio = -1.0;
+            o
+        })
+    }
+
+    fn init_from_up(&mut self, vx: f32, vy: f32, vz: f32) {
+        // The rotation taking the measured up (body) onto world +Z, yaw left at zero: the
+        // shortest-arc quaternion q = normalize(1 + v·z, v × z), with v × z = (vy, −vx, 0).
+        let w = 1.0 + vz;
+        if w > 1e-6 {
+            let n = sqrtf(w * w + vx * vx + vy * vy);
+            self.q = [w / n, vy / n, -vx / n, 0.0];
+        } else {
+            // Upside down: half a turn about X.
+            self.q = [0.0, 1.0, 0.0, 0.0];
+        }
+        self.bias = [0.0; 3];
+        self.initialised = true;
+        self.t_init_s = 0.0;
+        self.f_world = [0.0, 0.0, 1.0];
+        self.rejected_s = 0.0;
+        self.recovering = false;
+    }
+
+    fn output(&self, nongravity_ratio: f32, accel_ignored: bool) -> MahonyOutput {
+        let q = self.quaternion();
+        let [qw, qx, qy, qz] = self.q;
+        let up = Vector3::new(
+            2.0 * (qx * qz - qw * qy),
+            2.0 * (qy * qz + qw * qx),
+            qw * qw - qx * qx - qy * qy + qz * qz,
+        );
+        MahonyOutput {
+            q_body_to_world: q,
+            g_body: Unit::new_normalize(-up),
+            gyro_bias_rad_s: self.gyro_bias(),
+            nongravity_ratio,
+            flags: MahonyFlags {
+                initialising: self.t_init_s < self.settings.init_period_s,
+                accel_ignored,
+                recovering: self.recovering,
+            },
+        }
+    }
+}
+
+impl MahonySettings {
+    /// Checks that every setting is finite and in range.
+    pub fn validate(&self) -> Result<(), SampleError> {
+        let nonneg = [
+            self.kp,
+            self.ki,
+            self.accel_rejection_deg,
+            self.rejection_lpf_s,
+            self.recovery_timeout_s,
+            self.init_period_s,
+            self.init_kp,
+            self.max_bias_rad_s,
+        ];
+        let pos = [
+            self.gravity_m_s2,
+            self.max_gyro_rad_s,
+            self.max_accel_m_s2,
+            self.min_accel_m_s2,
+            self.max_dt_s,
+        ];
+        if nonneg.iter().all(|v| v.is_finite() && *v >= 0.0)
+            && pos.iter().all(|v| v.is_finite() && *v > 0.0)
+            && self.accel_rejection_deg <= 180.0
+            && self.min_accel_m_s2 < self.max_accel_m_s2
+        {
+            Ok(())
+        } else {
+            Err(SampleError::BadSettings)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::angle_deg;
+
+    fn v(x: f32, y: f32, z: f32) -> Vec3 {
+        Vector3::new(x, y, z)
+    }
+
+    #[test]
+    fn initialises_from_first_accel_sample() {
+        for up in [
+            v(0.0, 0.0, 1.0),
+            v(1.0, 0.0, 0.0),
+            v(0.0, -0.6, 0.8),
+            v(0.0, 0.0, -1.0),
+        ] {
+            let mut f = Mahony::default();
+            let out = f.update(&v(0.0, 0.0, 0.0), &(up * 9.81), 0.01).unwrap();
+            assert!(out.flags.initialising);
+            assert!(angle_deg(&out.g_body, &-up) < 1e-3, "up {up:?}");
+        }
+    }
+
+    #[test]
+    fn rejects_bad_samples_without_touching_state() {
+        let mut f = Mahony::default();
+        f.update(&v(0.1, 0.0, 0.0), &v(0.0, 0.0, 9.81), 0.01)
+            .unwrap();
+        f.update(&v(0.1, 0.0, 0.0), &v(0.0, 0.0, 9.81), 0.01)
+            .unwrap();
+        let before = (f.q, f.bias, f.t_init_s);
+        let z = v(0.0, 0.0, 0.0);
+        let a = v(0.0, 0.0, 9.81);
+        assert_eq!(
+            f.update(&v(f32::NAN, 0.0, 0.0), &a, 0.01),
+            Err(SampleError::NonFiniteGyro)
+        );
+        assert_eq!(
+            f.update(&z, &v(0.0, f32::INFINITY, 0.0), 0.01),
+            Err(SampleError::NonFiniteAccel)
+        );
+        assert_eq!(f.update(&z, &z, 0.01), Err(SampleError::ZeroNormAccel));
+        assert_eq!(
+            f.update(&v(1e9, 0.0, 0.0), &a, 0.01),
+            Err(SampleError::GyroOutOfRange)
+        );
+        assert_eq!(
+            f.update(&z, &v(3e38, 3e38, 0.0), 0.01),
+            Err(SampleError::AccelOutOfRange)
+        );
+        assert_eq!(f.update(&z, &a, 0.0), Err(SampleError::BadDt));
+        assert_eq!(f.update(&z, &a, -1.0), Err(SampleError::BadDt));
+        assert_eq!(f.update(&z, &a, f32::NAN), Err(SampleError::BadDt));
+        assert_eq!(f.update(&z, &a, 10.0), Err(SampleError::BadDt));
+        assert_eq!(before, (f.q, f.bias, f.t_init_s));
+    }
+
+    #[test]
+    fn gyro_only_propagates_without_correction() {
+        let mut f = Mahony::default();
+        assert!(f.update_gyro_only(&v(0.0, 0.0, 1.0), 0.01).is_err());
+        f.update(&v(0.0, 0.0, 0.0), &v(0.0, 0.0, 9.81), 0.01)
+            .unwrap();
+        for _ in 0..100 {
+            let o = f.update_gyro_only(&v(0.1, 0.0, 0.0), 0.01).unwrap();
+            assert!(o.flags.accel_ignored);
+        }
+        // 0.1 rad/s about X for 1 s tilts the body by ~5.7°.
+        let tilt = angle_deg(
+            &f.quaternion().inverse_transform_vector(&Vector3::z()),
+            &Vector3::z(),
+        );
+        assert!((tilt - 5.73).abs() < 0.05, "tilt {tilt}");
+    }
+
+    #[test]
+    fn validates_settings() {
+        assert!(MahonySettings::default().validate().is_ok());
+        let bad = MahonySettings {
+            kp: f32::NAN,
+            ..Default::default()
+        };
+        assert!(bad.validate().is_err());
+        let mut f = Mahony::new(MahonySettings {
+            ki: -1.0,
+            ..Default::default()
+        });
+        assert_eq!(
+            f.update(&v(0.0, 0.0, 0.0), &v(0.0, 0.0, 9.81), 0.01),
+            Err(SampleError::BadSettings)
+        );
+    }
+
+    #[test]
+    fn flags_bits() {
+        let fl = MahonyFlags {
+            initialising: true,
+            accel_ignored: false,
+            recovering: true,
+        };
+        assert_eq!(fl.bits(), 5);
+    }
+}
