@@ -19,5 +19,7 @@ pub mod geometry;
 pub mod mahony;
 mod math;
 pub mod procrustes;
+#[cfg(feature = "sim")]
+pub mod sim;
 
 pub use nalgebra;
