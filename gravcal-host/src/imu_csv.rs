@@ -303,6 +303,34 @@ fn csv_err(path: &Path, e: csv::Error) -> ImuCsvError {
     }
 }
 
+/// Header of a simulated stream: the input columns plus the truth.
+pub const SIM_HEADER: &str = "t_s,gyr_x,gyr_y,gyr_z,acc_x,acc_y,acc_z,true_qw,true_qx,true_qy,true_qz,true_g_x,true_g_y,true_g_z";
+
+/// Writes simulated samples as CSV ([`SIM_HEADER`]) atomically: the input columns that
+/// `gravcal prior` reads and the truth (`true_q*` body → world, `true_g_*` gravity in the body
+/// frame) that it scores against.
+pub fn write_sim_csv<I>(path: &Path, samples: I) -> std::io::Result<usize>
+where
+    I: IntoIterator<Item = gravcal_nostd::sim::ImuSample>,
+{
+    use std::io::Write;
+    let mut n = 0;
+    crate::atomic::write_atomic(path, |w| {
+        writeln!(w, "{SIM_HEADER}")?;
+        for s in samples {
+            let (g, a, q, gb) = (s.gyro_rad_s, s.accel_m_s2, s.q_body_to_world, s.g_body);
+            writeln!(
+                w,
+                "{:.6},{:.7},{:.7},{:.7},{:.6},{:.6},{:.6},{:.8},{:.8},{:.8},{:.8},{:.8},{:.8},{:.8}",
+                s.t_s, g.x, g.y, g.z, a.x, a.y, a.z, q.w, q.i, q.j, q.k, gb.x, gb.y, gb.z
+            )?;
+            n += 1;
+        }
+        Ok::<(), std::io::Error>(())
+    })?;
+    Ok(n)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -17,6 +17,10 @@ enum Command {
     Prior(cli::prior::PriorArgs),
     /// Choose filter gains on tuning trials and report them on held-out trials.
     TunePrior(cli::prior::TuneArgs),
+    /// Write a simulated IMU stream (with its truth) as CSV.
+    SimulateImu(cli::simulate::SimulateImuArgs),
+    /// The main job on built-in defaults: simulate, filter, score, calibrate.
+    Demo(cli::demo::DemoArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -24,6 +28,8 @@ fn main() -> std::process::ExitCode {
     let result = match &cli.command {
         Command::Prior(a) => cli::prior::run(a),
         Command::TunePrior(a) => cli::prior::tune(a),
+        Command::SimulateImu(a) => cli::simulate::run(a),
+        Command::Demo(a) => cli::demo::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -130,7 +130,7 @@ fn reference_up(reference: Reference, cols: &[&[Option<f64>]], i: usize) -> Opti
         Reference::UpVector => Vector3::new(v[0], v[1], v[2]),
         Reference::Quaternion => {
             let q = Quaternion::new(v[0], v[1], v[2], v[3]);
-            if !(q.norm() > 0.5) {
+            if q.norm().is_nan() || q.norm() <= 0.5 {
                 return None;
             }
             UnitQuaternion::from_quaternion(q).inverse_transform_vector(&Vector3::z())
