@@ -183,6 +183,13 @@ pub struct Mahony {
     settings: MahonySettings,
     /// cos of the rejection threshold, cached (`-2` when rejection is off: never rejects).
     cos_reject: f32,
+    /// Squared bounds and 1/g, cached from the settings for the hot path.
+    max_g2: f32,
+    max_a2: f32,
+    min_a2: f32,
+    inv_gravity: f32,
+    /// `settings.validate()` passed.
+    settings_ok: bool,
     /// Quaternion components (w, x, y, z), body → world. Always unit and finite.
     q: [f32; 4],
     bias: [f32; 3],
@@ -216,6 +223,11 @@ impl Mahony {
         Self {
             settings,
             cos_reject,
+            max_g2: settings.max_gyro_rad_s * settings.max_gyro_rad_s,
+            max_a2: settings.max_accel_m_s2 * settings.max_accel_m_s2,
+            min_a2: settings.min_accel_m_s2 * settings.min_accel_m_s2,
+            inv_gravity: 1.0 / settings.gravity_m_s2,
+            settings_ok: settings.validate().is_ok(),
             q: [1.0, 0.0, 0.0, 0.0],
             bias: [0.0; 3],
             initialised: false,
@@ -293,42 +305,23 @@ impl Mahony {
         let s = &self.settings;
         let (gx, gy, gz) = (gyro_rad_s.x, gyro_rad_s.y, gyro_rad_s.z);
         let (ax, ay, az) = (accel_m_s2.x, accel_m_s2.y, accel_m_s2.z);
-        if !(gx.is_finite() && gy.is_finite() && gz.is_finite()) {
-            return Err(SampleError::NonFiniteGyro);
+        // Fast path: one comparison per vector accepts every valid sample, because a NaN or
+        // infinite component makes the squared norm NaN or infinite, which fails `<=`. Only a
+        // rejected sample pays for finding out why (`classify`).
+        let g2 = gx * gx + gy * gy + gz * gz;
+        let a2 = ax * ax + ay * ay + az * az;
+        let dt_ok = dt_s > 0.0 && dt_s <= s.max_dt_s; // false for NaN too
+        if !(g2 <= self.max_g2
+            && a2 <= self.max_a2
+            && a2 >= self.min_a2
+            && dt_ok
+            && self.settings_ok)
+        {
+            return Err(self.classify(gyro_rad_s, accel_m_s2));
         }
-        if !(ax.is_finite() && ay.is_finite() && az.is_finite()) {
-            return Err(SampleError::NonFiniteAccel);
-        }
-        // Component bounds first, so that the squared norms below cannot overflow.
-        let gmax = s.max_gyro_rad_s;
-        if gx.abs() > gmax || gy.abs() > gmax || gz.abs() > gmax {
-            return Err(SampleError::GyroOutOfRange);
-        }
-        let amax = s.max_accel_m_s2;
-        if ax.abs() > amax || ay.abs() > amax || az.abs() > amax {
-            return Err(SampleError::AccelOutOfRange);
-        }
-        if gx * gx + gy * gy + gz * gz > gmax * gmax {
-            return Err(SampleError::GyroOutOfRange);
-        }
-        let a_norm2 = ax * ax + ay * ay + az * az;
-        if a_norm2 > amax * amax {
-            return Err(SampleError::AccelOutOfRange);
-        }
-        if a_norm2 < s.min_accel_m_s2 * s.min_accel_m_s2 {
-            return Err(SampleError::ZeroNormAccel);
-        }
-        // `!(dt > 0)` also catches NaN.
-        if !(dt_s > 0.0 && dt_s <= s.max_dt_s) {
-            return Err(SampleError::BadDt);
-        }
-        if !s.kp.is_finite() || s.kp < 0.0 || !s.ki.is_finite() || s.ki < 0.0 {
-            return Err(SampleError::BadSettings);
-        }
-        let a_norm = sqrtf(a_norm2);
-        let inv_a = 1.0 / a_norm;
+        let inv_a = 1.0 / sqrtf(a2);
         let (vx, vy, vz) = (ax * inv_a, ay * inv_a, az * inv_a);
-        let nongravity_ratio = a_norm / s.gravity_m_s2 - 1.0;
+        let nongravity_ratio = a2 * inv_a * self.inv_gravity - 1.0;
 
         if !self.initialised {
             self.init_from_up(vx, vy, vz);
@@ -454,6 +447,34 @@ impl Mahony {
         })
     }
 
+    /// Why `update` refused a sample (the slow path; the order gives the most specific reason).
+    /// Components are finite by the time the norms are compared, so the comparisons are exact
+    /// (an overflowing square is +∞, which is out of range, as it should be).
+    #[cold]
+    #[inline(never)]
+    fn classify(&self, gyro: &Vec3, accel: &Vec3) -> SampleError {
+        let s = &self.settings;
+        if !self.settings_ok {
+            SampleError::BadSettings
+        } else if !gyro.iter().all(|v| v.is_finite()) {
+            SampleError::NonFiniteGyro
+        } else if !accel.iter().all(|v| v.is_finite()) {
+            SampleError::NonFiniteAccel
+        } else if gyro.iter().any(|v| v.abs() > s.max_gyro_rad_s)
+            || gyro.norm_squared() > self.max_g2
+        {
+            SampleError::GyroOutOfRange
+        } else if accel.iter().any(|v| v.abs() > s.max_accel_m_s2)
+            || accel.norm_squared() > self.max_a2
+        {
+            SampleError::AccelOutOfRange
+        } else if accel.norm_squared() < self.min_a2 {
+            SampleError::ZeroNormAccel
+        } else {
+            SampleError::BadDt
+        }
+    }
+
     fn init_from_up(&mut self, vx: f32, vy: f32, vz: f32) {
         // The rotation taking the measured up (body) onto world +Z, yaw left at zero: the
         // shortest-arc quaternion q = normalize(1 + v·z, v × z), with v × z = (vy, −vx, 0).
@@ -483,7 +504,9 @@ impl Mahony {
         );
         MahonyOutput {
             q_body_to_world: q,
-            g_body: Unit::new_normalize(-up),
+            // The third row of a rotation matrix built from a unit quaternion is unit length to
+            // rounding, so no renormalisation is needed.
+            g_body: Unit::new_unchecked(-up),
             gyro_bias_rad_s: self.gyro_bias(),
             nongravity_ratio,
             flags: MahonyFlags {
