@@ -169,7 +169,40 @@ impl ImuTable {
 pub fn read_header(path: &Path) -> Result<Vec<String>, ImuCsvError> {
     let mut rdr = open(path)?;
     let h = rdr.headers().map_err(|e| csv_err(path, e))?;
-    Ok(h.iter().map(|s| s.trim().to_string()).collect())
+    Ok(h.iter().map(normalize_column).collect())
+}
+
+/// Where the required quantities are in a file: column names (t, gyro x/y/z, accel x/y/z),
+/// the factor that turns the time column into seconds, and the factor that turns the
+/// accelerometer columns into m/s² of specific force.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ImuLayout {
+    /// Column names in the order t, gyro x, y, z, accel x, y, z.
+    pub columns: [&'static str; 7],
+    /// Seconds per unit of the time column.
+    pub time_scale: f64,
+    /// m/s² of specific force per unit of the accelerometer columns (negative for files that
+    /// store acceleration with the opposite sign, like iOS's CoreMotion).
+    pub accel_scale: f64,
+}
+
+impl ImuLayout {
+    /// This project's columns (`t_s, gyr_*, acc_*`), seconds and m/s².
+    pub const GRAVCAL: ImuLayout = ImuLayout {
+        columns: REQUIRED_COLUMNS,
+        time_scale: 1.0,
+        accel_scale: 1.0,
+    };
+}
+
+/// A header name as written, normalised for matching: trimmed, a leading `#` removed and a
+/// trailing unit in brackets dropped (EuRoC writes `#timestamp [ns]`, `w_RS_S_x [rad s^-1]`).
+pub fn normalize_column(name: &str) -> String {
+    let n = name.trim().trim_start_matches('#').trim();
+    match n.find(" [") {
+        Some(i) => n[..i].trim().to_string(),
+        None => n.to_string(),
+    }
 }
 
 /// Reads an IMU CSV. `extra` names further columns to return; a missing `required_extra`
@@ -179,12 +212,22 @@ pub fn read_imu_csv(
     required_extra: &[&str],
     optional_extra: &[&str],
 ) -> Result<ImuTable, ImuCsvError> {
+    read_imu_csv_with(path, &ImuLayout::GRAVCAL, required_extra, optional_extra)
+}
+
+/// [`read_imu_csv`] for any column layout.
+pub fn read_imu_csv_with(
+    path: &Path,
+    layout: &ImuLayout,
+    required_extra: &[&str],
+    optional_extra: &[&str],
+) -> Result<ImuTable, ImuCsvError> {
     let mut rdr = open(path)?;
     let header: Vec<String> = rdr
         .headers()
         .map_err(|e| csv_err(path, e))?
         .iter()
-        .map(|s| s.trim().to_string())
+        .map(normalize_column)
         .collect();
     for (i, name) in header.iter().enumerate() {
         if header[..i].contains(name) && !name.is_empty() {
@@ -201,7 +244,7 @@ pub fn read_imu_csv(
         header: header.join(","),
     };
     let mut req = [0usize; 7];
-    for (slot, name) in req.iter_mut().zip(REQUIRED_COLUMNS) {
+    for (slot, name) in req.iter_mut().zip(layout.columns) {
         *slot = find(name).ok_or_else(|| missing(name))?;
     }
     let mut extra_idx: Vec<(String, usize)> = Vec::new();
@@ -248,6 +291,10 @@ pub fn read_imu_csv(
         if !ok {
             table.skipped.bad_field.push(line);
             continue;
+        }
+        vals[0] *= layout.time_scale;
+        for v in &mut vals[4..] {
+            *v *= layout.accel_scale;
         }
         if vals[0] <= last_t {
             table.skipped.non_increasing_time.push(line);

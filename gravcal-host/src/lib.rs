@@ -7,8 +7,14 @@
 //! | [`prior`] | the Mahony gravity prior over a stream, and its output file |
 //! | [`prior_eval`] | scoring the prior against simulated, motion-capture or phone references |
 //! | [`stats`] | mean / median / P90 / P95 of angular errors |
+//! | [`recording`] | Stray Scanner and EuRoC / TUM-VI recordings, read and written |
+//! | [`labels`] | gravity labels in the camera frame (paper section 3.2) |
+//! | [`sequence_prior`] | the prior at frame times with the per-sequence IMU → camera fit (section 3.3) |
 pub mod atomic;
 pub mod imu_csv;
+pub mod labels;
 pub mod prior;
 pub mod prior_eval;
+pub mod recording;
+pub mod sequence_prior;
 pub mod stats;

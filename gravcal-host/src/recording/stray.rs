@@ -1,0 +1,316 @@
+//! Stray Scanner exports (the iPhone app the paper recorded with).
+//!
+//! Layout (as the app writes it):
+//! ```text
+//! odometry.csv       timestamp, frame, x, y, z, qx, qy, qz, qw   (s, -, m, camera → world rotation)
+//! imu.csv            timestamp, a_x, a_y, a_z, alpha_x, alpha_y, alpha_z
+//! camera_matrix.csv  3 × 3 intrinsics, comma-separated
+//! rgb/               000000.png … (or rgb.mp4; frames are what this reader lists)
+//! ```
+//! World: ARKit's Y-up. The pose's camera frame is a reader option ([`PoseFrame`]), ARKit's
+//! (X right, Y up, Z backward) by default.
+//!
+//! Accelerometer units: CoreMotion reports g, some exports m/s². The reader looks at the median
+//! magnitude: ≈ 1 → g (scaled by 9.80665), ≈ 9.8 → m/s²; anything else is an error. The sign
+//! is a reader option too ([`AccelSign`]); the default, specific force, is what this project's
+//! writer produces (+9.81 on the up axis at rest).
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use gravcal_nostd::nalgebra::{Matrix3, UnitQuaternion, Vector3};
+
+use super::{
+    Format, Frame, PoseFrame, Recording, RecordingError, parse_f64, unit_quaternion, y_up_to_z_up,
+};
+use crate::imu_csv::{ImuLayout, ImuRow, read_imu_csv_with};
+
+/// Sign convention of `imu.csv`'s accelerometer columns.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum AccelSign {
+    /// Specific force: +g on the up axis at rest.
+    #[default]
+    SpecificForce,
+    /// Acceleration with gravity, iOS CoreMotion's sign: −g on the up axis at rest.
+    Acceleration,
+}
+
+/// Reader options.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct StrayOptions {
+    /// Camera frame of the pose quaternions.
+    pub pose_frame: PoseFrame,
+    /// Sign of the accelerometer columns.
+    pub accel_sign: AccelSign,
+}
+
+const IMU_COLUMNS: [&str; 7] = [
+    "timestamp",
+    "alpha_x",
+    "alpha_y",
+    "alpha_z",
+    "a_x",
+    "a_y",
+    "a_z",
+];
+
+/// Reads a Stray Scanner export with default options except the pose frame.
+pub fn read(root: &Path, pose_frame: PoseFrame) -> Result<Recording, RecordingError> {
+    read_with(
+        root,
+        &StrayOptions {
+            pose_frame,
+            ..Default::default()
+        },
+    )
+}
+
+/// Reads a Stray Scanner export.
+pub fn read_with(root: &Path, opts: &StrayOptions) -> Result<Recording, RecordingError> {
+    let odo = root.join("odometry.csv");
+    let imu_path = root.join("imu.csv");
+    for p in [&odo, &imu_path] {
+        if !p.is_file() {
+            return Err(RecordingError::Missing {
+                path: p.clone(),
+                format: Format::Stray,
+            });
+        }
+    }
+    let mut frames = read_odometry(&odo, opts.pose_frame)?;
+    if frames.is_empty() {
+        return Err(RecordingError::NoFrames {
+            path: root.to_path_buf(),
+        });
+    }
+    // Units: decide from the data, then read with the right scale and sign.
+    let probe = read_imu_csv_with(
+        &imu_path,
+        &ImuLayout {
+            columns: IMU_COLUMNS,
+            time_scale: 1.0,
+            accel_scale: 1.0,
+        },
+        &[],
+        &[],
+    )?;
+    let unit = accel_unit(&probe.rows).map_err(|message| RecordingError::Malformed {
+        path: imu_path.clone(),
+        line: 0,
+        message,
+    })?;
+    let sign = match opts.accel_sign {
+        AccelSign::SpecificForce => 1.0,
+        AccelSign::Acceleration => -1.0,
+    };
+    let imu = read_imu_csv_with(
+        &imu_path,
+        &ImuLayout {
+            columns: IMU_COLUMNS,
+            time_scale: 1.0,
+            accel_scale: unit * sign,
+        },
+        &[],
+        &[],
+    )?;
+    let rgb = root.join("rgb");
+    if rgb.is_dir() {
+        let mut images: Vec<PathBuf> = std::fs::read_dir(&rgb)
+            .map_err(|e| RecordingError::io(&rgb, e))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                p.extension()
+                    .is_some_and(|x| x == "png" || x == "jpg" || x == "jpeg")
+            })
+            .collect();
+        images.sort();
+        if images.len() != frames.len() {
+            return Err(RecordingError::FrameCountMismatch {
+                path: rgb,
+                poses: frames.len(),
+                images: images.len(),
+            });
+        }
+        for (f, img) in frames.iter_mut().zip(images) {
+            f.image = Some(img);
+        }
+    }
+    let camera = root.join("camera_matrix.csv");
+    Ok(Recording {
+        name: root
+            .file_name()
+            .map_or_else(String::new, |n| n.to_string_lossy().into_owned()),
+        root: root.to_path_buf(),
+        format: Format::Stray,
+        frames,
+        imu,
+        camera_file: camera.is_file().then_some(camera),
+    })
+}
+
+/// The accelerometer's unit, m/s² per file unit, from the median magnitude.
+fn accel_unit(rows: &[ImuRow]) -> Result<f64, String> {
+    let mut mags: Vec<f64> = rows
+        .iter()
+        .map(|r| Vector3::from(r.accel_m_s2).cast::<f64>().norm())
+        .collect();
+    if mags.is_empty() {
+        return Err("no accelerometer samples".into());
+    }
+    mags.sort_by(f64::total_cmp);
+    let median = mags[mags.len() / 2];
+    if (0.5..2.0).contains(&median) {
+        Ok(gravcal_nostd::mahony::STANDARD_GRAVITY as f64)
+    } else if (5.0..20.0).contains(&median) {
+        Ok(1.0)
+    } else {
+        Err(format!(
+            "median accelerometer magnitude {median:.3} is neither ≈ 1 (g) nor ≈ 9.8 (m/s²): unknown unit"
+        ))
+    }
+}
+
+fn read_odometry(path: &Path, pose_frame: PoseFrame) -> Result<Vec<Frame>, RecordingError> {
+    let file = std::fs::File::open(path).map_err(|e| RecordingError::io(path, e))?;
+    let mut rdr = csv::ReaderBuilder::new()
+        .has_headers(true)
+        .trim(csv::Trim::All)
+        .from_reader(file);
+    let malformed = |line: u64, message: String| RecordingError::Malformed {
+        path: path.to_path_buf(),
+        line,
+        message,
+    };
+    let header: Vec<String> = rdr
+        .headers()
+        .map_err(|e| malformed(1, e.to_string()))?
+        .iter()
+        .map(|s| s.trim().to_string())
+        .collect();
+    let col = |name: &str| {
+        header.iter().position(|h| h == name).ok_or_else(|| {
+            malformed(
+                1,
+                format!("missing column `{name}` (header: {})", header.join(",")),
+            )
+        })
+    };
+    let idx = [
+        col("timestamp")?,
+        col("frame")?,
+        col("qx")?,
+        col("qy")?,
+        col("qz")?,
+        col("qw")?,
+    ];
+    let world = y_up_to_z_up();
+    let cam_fix = pose_frame.from_cv();
+    let mut frames: Vec<Frame> = Vec::new();
+    for rec in rdr.records() {
+        let rec =
+            rec.map_err(|e| malformed(e.position().map_or(0, |p| p.line()), e.to_string()))?;
+        let line = rec.position().map_or(0, |p| p.line());
+        let field =
+            |i: usize, name: &str| parse_f64(rec.get(idx[i]), name).map_err(|m| malformed(line, m));
+        let t = field(0, "timestamp")?;
+        let frame = field(1, "frame")?;
+        if frame < 0.0 || frame.fract() != 0.0 {
+            return Err(malformed(
+                line,
+                format!("frame `{frame}` is not a frame number"),
+            ));
+        }
+        let (qx, qy, qz, qw) = (
+            field(2, "qx")?,
+            field(3, "qy")?,
+            field(4, "qz")?,
+            field(5, "qw")?,
+        );
+        let q = unit_quaternion(qw, qx, qy, qz).map_err(|m| malformed(line, m))?;
+        if let Some(prev) = frames.last()
+            && t <= prev.t_s
+        {
+            return Err(RecordingError::NonMonotonic {
+                path: path.to_path_buf(),
+                line,
+                t,
+                prev: prev.t_s,
+            });
+        }
+        // CV camera → file camera → Y-up world → Z-up world.
+        let r_world_cam =
+            UnitQuaternion::from_rotation_matrix(&(world * q.to_rotation_matrix() * cam_fix));
+        frames.push(Frame {
+            index: frame as u64,
+            t_s: t,
+            r_world_cam,
+            image: None,
+        });
+    }
+    Ok(frames)
+}
+
+/// What [`write`] needs for one frame.
+#[derive(Clone, Copy, Debug)]
+pub struct FrameOut {
+    /// Frame number.
+    pub index: u64,
+    /// Time, s.
+    pub t_s: f64,
+    /// Orientation CV camera frame → Z-up world.
+    pub r_world_cam: UnitQuaternion<f64>,
+    /// Position in the Z-up world, m.
+    pub position_m: Vector3<f64>,
+}
+
+/// Writes `odometry.csv`, `imu.csv` and `camera_matrix.csv` in the Stray layout (ARKit Y-up
+/// world, poses in `pose_frame`, accelerometer as specific force in m/s²). Images are written
+/// by the caller into `rgb/`. Each file is written atomically.
+pub fn write(
+    root: &Path,
+    frames: &[FrameOut],
+    imu: &[ImuRow],
+    intrinsics: &Matrix3<f64>,
+    pose_frame: PoseFrame,
+) -> std::io::Result<()> {
+    std::fs::create_dir_all(root)?;
+    let z_to_y = y_up_to_z_up().inverse();
+    let cam_fix = pose_frame.from_cv();
+    crate::atomic::write_atomic(&root.join("odometry.csv"), |w| {
+        writeln!(w, "timestamp, frame, x, y, z, qx, qy, qz, qw")?;
+        for f in frames {
+            let r = z_to_y * f.r_world_cam.to_rotation_matrix() * cam_fix.inverse();
+            let q = UnitQuaternion::from_rotation_matrix(&r);
+            let p = z_to_y * f.position_m;
+            writeln!(
+                w,
+                "{:.9}, {}, {:.6}, {:.6}, {:.6}, {:.9}, {:.9}, {:.9}, {:.9}",
+                f.t_s, f.index, p.x, p.y, p.z, q.i, q.j, q.k, q.w
+            )?;
+        }
+        Ok::<(), std::io::Error>(())
+    })?;
+    crate::atomic::write_atomic(&root.join("imu.csv"), |w| {
+        writeln!(w, "timestamp, a_x, a_y, a_z, alpha_x, alpha_y, alpha_z")?;
+        for r in imu {
+            let (a, g) = (r.accel_m_s2, r.gyro_rad_s);
+            writeln!(
+                w,
+                "{:.9}, {}, {}, {}, {}, {}, {}",
+                r.t_s, a[0], a[1], a[2], g[0], g[1], g[2]
+            )?;
+        }
+        Ok::<(), std::io::Error>(())
+    })?;
+    crate::atomic::write_atomic(&root.join("camera_matrix.csv"), |w| {
+        for r in 0..3 {
+            writeln!(
+                w,
+                "{},{},{}",
+                intrinsics[(r, 0)],
+                intrinsics[(r, 1)],
+                intrinsics[(r, 2)]
+            )?;
+        }
+        Ok::<(), std::io::Error>(())
+    })
+}
