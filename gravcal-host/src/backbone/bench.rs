@@ -1,0 +1,197 @@
+//! Latency measurement for `gravcal bench`: the remap of a 1920×1440 frame to 224×224 and
+//! the backbone per image at batch 1 and 8, with 1 and 2 threads.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::Instant;
+
+use serde::Serialize;
+
+use super::camera::{Camera, Distortion};
+use super::manifest::Manifest;
+use super::remap::{Normalization, RemapError, RemapTable, TargetSpec};
+use super::runtime::{Backbone, BackboneError, RuntimeOptions};
+
+/// min / median / max of a set of timings, milliseconds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Stats {
+    pub min: f64,
+    pub median: f64,
+    pub max: f64,
+}
+
+impl Stats {
+    /// Statistics of `samples` (ms); zeros for an empty set.
+    pub fn of(samples: &mut [f64]) -> Stats {
+        if samples.is_empty() {
+            return Stats {
+                min: 0.0,
+                median: 0.0,
+                max: 0.0,
+            };
+        }
+        samples.sort_by(f64::total_cmp);
+        let n = samples.len();
+        let median = if n % 2 == 1 {
+            samples[n / 2]
+        } else {
+            (samples[n / 2 - 1] + samples[n / 2]) / 2.0
+        };
+        Stats {
+            min: samples[0],
+            median,
+            max: samples[n - 1],
+        }
+    }
+}
+
+/// What `gravcal bench --json` prints.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct BenchReport {
+    pub remap_ms: Stats,
+    /// `batch{B}_threads{T}` → per-image milliseconds.
+    pub backbone_ms: BTreeMap<String, Stats>,
+}
+
+/// Why the benchmark failed.
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    #[error(transparent)]
+    Remap(#[from] RemapError),
+    #[error(transparent)]
+    Backbone(#[from] BackboneError),
+}
+
+/// A deterministic pseudo-random RGB8 frame (xorshift64*, fixed seed).
+pub fn synthetic_frame(width: usize, height: usize, seed: u64) -> Vec<u8> {
+    let mut s = seed.max(1);
+    (0..width * height * 3)
+        .map(|_| {
+            s ^= s >> 12;
+            s ^= s << 25;
+            s ^= s >> 27;
+            (s.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 56) as u8
+        })
+        .collect()
+}
+
+/// An iPhone-like 1920×1440 camera with mild radial-tangential distortion.
+pub fn bench_camera() -> Camera {
+    Camera {
+        width: 1920,
+        height: 1440,
+        fx: 1590.0,
+        fy: 1590.0,
+        cx: 959.5,
+        cy: 719.5,
+        distortion: Distortion::RadTan {
+            k1: -0.05,
+            k2: 0.01,
+            p1: 1e-4,
+            p2: -1e-4,
+            k3: 0.0,
+        },
+    }
+}
+
+/// Times the remap of a 1920×1440 frame, `iters` runs after one warm-up.
+pub fn bench_remap(norm: &Normalization, iters: usize) -> Result<Stats, BenchError> {
+    let cam = bench_camera();
+    let table = RemapTable::new(&cam, &TargetSpec::default(), norm)?;
+    let frame = synthetic_frame(cam.width, cam.height, 7);
+    let mut out = vec![0.0; table.output_len()];
+    table.apply(&frame, cam.width, cam.height, &mut out)?;
+    let mut t = Vec::with_capacity(iters);
+    for _ in 0..iters {
+        let start = Instant::now();
+        table.apply(&frame, cam.width, cam.height, &mut out)?;
+        t.push(start.elapsed().as_secs_f64() * 1e3);
+    }
+    Ok(Stats::of(&mut t))
+}
+
+/// Times the backbone per image at `options`, `iters` runs after one warm-up.
+pub fn bench_backbone(
+    path: &Path,
+    manifest: &Manifest,
+    options: RuntimeOptions,
+    iters: usize,
+) -> Result<Stats, BenchError> {
+    let bb = Backbone::load_with_manifest(path, manifest.clone(), options)?;
+    let input: Vec<f32> = synthetic_frame(bb.input_len(), 1, 11)
+        .into_iter()
+        .map(|b| (f32::from(b) - 127.0) / 128.0)
+        .collect();
+    bb.run(&input)?;
+    let mut t = Vec::with_capacity(iters);
+    for _ in 0..iters {
+        let start = Instant::now();
+        bb.run(&input)?;
+        t.push(start.elapsed().as_secs_f64() * 1e3 / options.batch as f64);
+    }
+    Ok(Stats::of(&mut t))
+}
+
+/// The whole `gravcal bench` measurement.
+pub fn run_bench(
+    path: &Path,
+    manifest: &Manifest,
+    remap_iters: usize,
+    backbone_iters: usize,
+) -> Result<BenchReport, BenchError> {
+    let remap_ms = bench_remap(&Normalization::from_manifest(manifest), remap_iters)?;
+    let mut backbone_ms = BTreeMap::new();
+    for batch in [1, 8] {
+        for threads in [1, 2] {
+            let iters = if batch == 1 {
+                backbone_iters
+            } else {
+                backbone_iters.div_ceil(4).max(2)
+            };
+            let s = bench_backbone(path, manifest, RuntimeOptions { batch, threads }, iters)?;
+            backbone_ms.insert(format!("batch{batch}_threads{threads}"), s);
+        }
+    }
+    Ok(BenchReport {
+        remap_ms,
+        backbone_ms,
+    })
+}
+
+impl BenchReport {
+    /// A plain-text table.
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "{:<34} {:>9} {:>9} {:>9}\n",
+            "stage (ms per image)", "min", "median", "max"
+        );
+        let mut line = |name: &str, st: &Stats| {
+            s.push_str(&format!(
+                "{name:<34} {:>9.3} {:>9.3} {:>9.3}\n",
+                st.min, st.median, st.max
+            ));
+        };
+        line("remap 1920x1440 -> 224x224", &self.remap_ms);
+        for (k, v) in &self.backbone_ms {
+            line(&format!("backbone {k}"), v);
+        }
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stats_are_min_median_max() {
+        let s = Stats::of(&mut [3.0, 1.0, 2.0, 10.0]);
+        assert_eq!((s.min, s.median, s.max), (1.0, 2.5, 10.0));
+    }
+
+    #[test]
+    fn synthetic_frame_is_deterministic() {
+        assert_eq!(synthetic_frame(4, 4, 3), synthetic_frame(4, 4, 3));
+        assert_ne!(synthetic_frame(4, 4, 3), synthetic_frame(4, 4, 4));
+    }
+}

@@ -1,0 +1,26 @@
+//! The visual backbone: ImageNet-pretrained EfficientNet-Lite0 weights from a PyTorch
+//! checkpoint, written as ONNX in Rust and run through tract, plus the fused
+//! undistort+resize+normalize preprocessing.
+//!
+//! | module | what |
+//! |---|---|
+//! | [`torch_checkpoint`] | `.pth` → named `f32` tensors (pytorch-reader) |
+//! | [`efficientnet`] | the Lite0 architecture, BatchNorm folding, a direct reference forward |
+//! | [`onnx_writer`] | the ONNX graph with tract's protobuf types |
+//! | [`manifest`] | input size, normalization and output names of a backbone file |
+//! | [`runtime`] | loading and running a backbone with tract |
+//! | [`assets`] | the cache directory, pip download, sha256 pin, conversion on first use |
+//! | [`camera`] | pinhole, radial-tangential and equidistant camera models |
+//! | [`remap`] | the precomputed remap table raw frame → normalized 224×224 input |
+//! | [`image_input`] | decoding frames with clear errors |
+//! | [`bench`] | latency measurement |
+pub mod assets;
+pub mod bench;
+pub mod camera;
+pub mod efficientnet;
+pub mod image_input;
+pub mod manifest;
+pub mod onnx_writer;
+pub mod remap;
+pub mod runtime;
+pub mod torch_checkpoint;

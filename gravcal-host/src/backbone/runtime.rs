@@ -1,0 +1,241 @@
+//! Running a backbone ONNX file through tract.
+//!
+//! Any model with a `[N, 3, H, W]` float input and an `[N, C]` feature output works; `H`, `W`,
+//! the normalization and the output names come from its [`Manifest`], and `C` is read from
+//! the model. The batch size is fixed when the model is loaded (tract optimizes for concrete
+//! shapes).
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use tract_onnx::prelude::*;
+
+use super::manifest::{Manifest, ManifestError};
+
+/// Why a backbone could not be loaded or run.
+#[derive(Debug, thiserror::Error)]
+pub enum BackboneError {
+    #[error(transparent)]
+    Manifest(#[from] ManifestError),
+    #[error("cannot load backbone {path}: {message}")]
+    Load { path: PathBuf, message: String },
+    #[error("backbone {path}: {message}")]
+    Shape { path: PathBuf, message: String },
+    #[error(
+        "backbone input has {found} values, expected {expected} (batch {batch} × 3 × {h} × {w})"
+    )]
+    InputLength {
+        found: usize,
+        expected: usize,
+        batch: usize,
+        h: usize,
+        w: usize,
+    },
+    #[error("backbone inference failed: {0}")]
+    Run(String),
+    #[error("backbone {0} has no logits output (manifest `logits_output` is null)")]
+    NoLogits(PathBuf),
+}
+
+/// How to run the model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RuntimeOptions {
+    /// Images per run.
+    pub batch: usize,
+    /// Threads for tract's matrix products (1: no thread pool).
+    pub threads: usize,
+}
+
+impl Default for RuntimeOptions {
+    fn default() -> Self {
+        RuntimeOptions {
+            batch: 1,
+            threads: 1,
+        }
+    }
+}
+
+/// What one run gives, per image.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BackboneOutput {
+    /// `batch` feature vectors of length [`Backbone::feature_dim`].
+    pub features: Vec<Vec<f32>>,
+    /// `batch` logit vectors, if the model has that output.
+    pub logits: Option<Vec<Vec<f32>>>,
+}
+
+/// A loaded, optimized backbone.
+#[derive(Debug, Clone)]
+pub struct Backbone {
+    plan: Arc<TypedRunnableModel>,
+    manifest: Manifest,
+    path: PathBuf,
+    options: RuntimeOptions,
+    feature_dim: usize,
+}
+
+fn load_err(path: &Path) -> impl Fn(TractError) -> BackboneError + '_ {
+    move |e| BackboneError::Load {
+        path: path.to_path_buf(),
+        message: format!("{e:#}"),
+    }
+}
+
+impl Backbone {
+    /// Loads `path` with the manifest beside it.
+    pub fn load(path: &Path, options: RuntimeOptions) -> Result<Self, BackboneError> {
+        let manifest = Manifest::for_model(path)?;
+        Self::load_with_manifest(path, manifest, options)
+    }
+
+    /// Loads `path` with an explicit manifest.
+    pub fn load_with_manifest(
+        path: &Path,
+        manifest: Manifest,
+        options: RuntimeOptions,
+    ) -> Result<Self, BackboneError> {
+        let typed = Self::typed_model(path, &manifest, options.batch)?;
+        let shape_err = |message: String| BackboneError::Shape {
+            path: path.to_path_buf(),
+            message,
+        };
+        let fact = typed.output_fact(0).map_err(load_err(path))?;
+        let dims = fact.shape.as_concrete().ok_or_else(|| {
+            shape_err(format!(
+                "feature output shape {:?} is not concrete",
+                fact.shape
+            ))
+        })?;
+        if dims.len() != 2 || dims[0] != options.batch || dims[1] == 0 {
+            return Err(shape_err(format!(
+                "feature output `{}` has shape {dims:?}, expected [{}, C]",
+                manifest.feature_output, options.batch
+            )));
+        }
+        let feature_dim = dims[1];
+        let run_options = RunOptions {
+            executor: (options.threads > 1)
+                .then(|| tract_linalg::multithread::Executor::multithread(options.threads)),
+            ..Default::default()
+        };
+        let plan = typed
+            .into_runnable_with_options(&run_options)
+            .map_err(load_err(path))?;
+        Ok(Backbone {
+            plan,
+            manifest,
+            path: path.to_path_buf(),
+            options,
+            feature_dim,
+        })
+    }
+
+    /// The model as tract optimizes it for `batch` (exposed for profiling).
+    pub fn typed_model(
+        path: &Path,
+        manifest: &Manifest,
+        batch: usize,
+    ) -> Result<TypedModel, BackboneError> {
+        let err = load_err(path);
+        let mut model = tract_onnx::onnx().model_for_path(path).map_err(&err)?;
+        model
+            .set_input_fact(
+                0,
+                f32::fact([batch, 3, manifest.input_height, manifest.input_width]).into(),
+            )
+            .map_err(&err)?;
+        let mut outputs = vec![manifest.feature_output.clone()];
+        outputs.extend(manifest.logits_output.clone());
+        model.select_outputs_by_name(&outputs).map_err(&err)?;
+        model.into_optimized().map_err(&err)
+    }
+
+    pub fn manifest(&self) -> &Manifest {
+        &self.manifest
+    }
+
+    pub fn options(&self) -> RuntimeOptions {
+        self.options
+    }
+
+    /// Width C of the feature vector.
+    pub fn feature_dim(&self) -> usize {
+        self.feature_dim
+    }
+
+    /// Number of values one run takes: `batch × 3 × H × W`.
+    pub fn input_len(&self) -> usize {
+        self.options.batch * 3 * self.manifest.input_height * self.manifest.input_width
+    }
+
+    /// Runs a batch of normalized NCHW images (see [`crate::backbone::remap`]).
+    pub fn run(&self, input: &[f32]) -> Result<BackboneOutput, BackboneError> {
+        let (h, w, n) = (
+            self.manifest.input_height,
+            self.manifest.input_width,
+            self.options.batch,
+        );
+        if input.len() != self.input_len() {
+            return Err(BackboneError::InputLength {
+                found: input.len(),
+                expected: self.input_len(),
+                batch: n,
+                h,
+                w,
+            });
+        }
+        let tensor = Tensor::from_shape(&[n, 3, h, w], input)
+            .map_err(|e| BackboneError::Run(format!("{e:#}")))?;
+        let out = self
+            .plan
+            .run(tvec!(tensor.into()))
+            .map_err(|e| BackboneError::Run(format!("{e:#}")))?;
+        let rows = |t: &TValue| -> Result<Vec<Vec<f32>>, BackboneError> {
+            let view = t
+                .to_plain_array_view::<f32>()
+                .map_err(|e| BackboneError::Run(format!("{e:#}")))?;
+            let c = view.len() / n.max(1);
+            let flat: Vec<f32> = view.iter().copied().collect();
+            Ok(flat.chunks_exact(c.max(1)).map(<[f32]>::to_vec).collect())
+        };
+        let features = rows(&out[0])?;
+        let logits = if self.manifest.logits_output.is_some() && out.len() > 1 {
+            Some(rows(&out[1])?)
+        } else {
+            None
+        };
+        Ok(BackboneOutput { features, logits })
+    }
+
+    /// Path of the ONNX file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// ImageNet class probabilities (softmax of the logits) of one image; errors when the
+    /// model has no logits output.
+    pub fn classify(&self, input: &[f32]) -> Result<Vec<f32>, BackboneError> {
+        let out = self.run(input)?;
+        let logits = out
+            .logits
+            .and_then(|l| l.into_iter().next())
+            .ok_or_else(|| BackboneError::NoLogits(self.path.clone()))?;
+        Ok(softmax(&logits))
+    }
+}
+
+/// Numerically stable softmax.
+pub fn softmax(logits: &[f32]) -> Vec<f32> {
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let exp: Vec<f32> = logits.iter().map(|v| (v - max).exp()).collect();
+    let sum: f32 = exp.iter().sum();
+    exp.into_iter().map(|e| e / sum).collect()
+}
+
+/// Indices and probabilities of the `k` most probable classes, most probable first.
+pub fn top_k(probs: &[f32], k: usize) -> Vec<(usize, f32)> {
+    let mut idx: Vec<(usize, f32)> = probs.iter().copied().enumerate().collect();
+    idx.sort_by(|a, b| b.1.total_cmp(&a.1));
+    idx.truncate(k);
+    idx
+}

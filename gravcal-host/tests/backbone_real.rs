@@ -1,0 +1,146 @@
+//! The real ImageNet backbone: checkpoint → ONNX → tract, against a direct Rust reference and
+//! on real photos. Needs downloaded assets (see `tests/common/mod.rs`); skips without them
+//! unless `GRAVCAL_REQUIRE_ASSETS=1`.
+mod common;
+
+use gravcal_host::backbone::camera::Camera;
+use gravcal_host::backbone::efficientnet::EfficientNetLite;
+use gravcal_host::backbone::image_input::{ImageInputError, load_rgb8};
+use gravcal_host::backbone::manifest::Manifest;
+use gravcal_host::backbone::onnx_writer::{ExportOptions, write_efficientnet_onnx};
+use gravcal_host::backbone::remap::{Normalization, RemapTable, TargetSpec};
+use gravcal_host::backbone::runtime::{Backbone, RuntimeOptions, top_k};
+use gravcal_host::backbone::torch_checkpoint::Checkpoint;
+
+fn lite0() -> Option<EfficientNetLite> {
+    let pth = common::weights()?;
+    let ckpt = Checkpoint::open(&pth).expect("checkpoint opens");
+    assert_eq!(ckpt.entries(), 296, "Lite0 checkpoint entries");
+    Some(EfficientNetLite::lite0_from_checkpoint(&ckpt).expect("Lite0 weights"))
+}
+
+/// Deterministic input in the normalized range (seeded LCG).
+fn pseudo_random_input(n: usize, seed: u64) -> Vec<f32> {
+    let mut s = seed;
+    (0..n)
+        .map(|_| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+        })
+        .collect()
+}
+
+#[test]
+fn checkpoint_folds_into_lite0() {
+    let Some(net) = lite0() else { return };
+    assert_eq!(net.blocks.len(), 16);
+    assert_eq!(net.stem.out_ch, 32);
+    assert_eq!(net.feature_dim(), 1280);
+    assert_eq!(net.classifier.out_dim, 1000);
+    assert!(net.blocks[0].expand.is_none() && net.blocks[1].expand.is_some());
+    let params: usize = net.stem.weight.len()
+        + net
+            .blocks
+            .iter()
+            .map(|b| {
+                b.expand.as_ref().map_or(0, |e| e.weight.len())
+                    + b.depthwise.weight.len()
+                    + b.project.weight.len()
+            })
+            .sum::<usize>()
+        + net.head.weight.len()
+        + net.classifier.weight.len();
+    // 4.65M parameters in the checkpoint, of which BatchNorm's affine ones fold away.
+    assert!((4_500_000..4_700_000).contains(&params), "{params}");
+}
+
+#[test]
+fn onnx_features_match_direct_reference() {
+    let Some(net) = lite0() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let onnx = dir.path().join("lite0-64.onnx");
+    // A 64×64 input keeps the direct reference fast; 64 and 16 exercise TF's asymmetric
+    // "same" padding for the 3×3 and 5×5 stride-2 convolutions.
+    let opts = ExportOptions {
+        input_hw: (64, 64),
+        block_outputs: vec![3],
+        ..ExportOptions::default()
+    };
+    write_efficientnet_onnx(&net, &opts, &onnx).unwrap();
+    let manifest = Manifest {
+        input_height: 64,
+        input_width: 64,
+        ..Manifest::lite0()
+    };
+    let bb = Backbone::load_with_manifest(&onnx, manifest, RuntimeOptions::default()).unwrap();
+    assert_eq!(bb.feature_dim(), 1280);
+    let input = pseudo_random_input(3 * 64 * 64, 42);
+    let out = bb.run(&input).unwrap();
+    let (feat_ref, logits_ref) = net.forward_reference(&input, 64, 64);
+    let max_diff = |a: &[f32], b: &[f32]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max)
+    };
+    let df = max_diff(&out.features[0], &feat_ref);
+    let dl = max_diff(&out.logits.as_ref().unwrap()[0], &logits_ref);
+    eprintln!("max |tract - reference|: features {df:e}, logits {dl:e}");
+    assert!(df < 1e-4, "features differ by {df}");
+    assert!(dl < 1e-3, "logits differ by {dl}");
+    assert!(
+        feat_ref.iter().any(|v| *v > 0.01),
+        "features are not all zero"
+    );
+}
+
+fn top5(bb: &Backbone, name: &str) -> Option<Vec<(usize, f32)>> {
+    let path = common::test_image(name)?;
+    let frame = load_rgb8(&path).unwrap();
+    let cam = Camera::for_photo(frame.width, frame.height).unwrap();
+    let table = RemapTable::new(
+        &cam,
+        &TargetSpec::default(),
+        &Normalization::from_manifest(bb.manifest()),
+    )
+    .unwrap();
+    let input = table
+        .apply_to_vec(&frame.data, frame.width, frame.height)
+        .unwrap();
+    let top = top_k(&bb.classify(&input).unwrap(), 5);
+    eprintln!("{name}: {top:?}");
+    Some(top)
+}
+
+#[test]
+fn classifies_real_photos() {
+    let Some(onnx) = common::backbone() else {
+        return;
+    };
+    let bb = Backbone::load(&onnx, RuntimeOptions::default()).unwrap();
+    // ImageNet indices: 282 tiger cat, 967 espresso, 657 missile.
+    for (name, expected) in [
+        ("chelsea.png", 282),
+        ("coffee.png", 967),
+        ("rocket.jpg", 657),
+    ] {
+        let Some(top) = top5(&bb, name) else { return };
+        assert!(
+            top.iter().any(|(i, _)| *i == expected),
+            "{name}: class {expected} not in top 5 {top:?}"
+        );
+    }
+}
+
+#[test]
+fn grayscale_photo_is_a_clear_error() {
+    let Some(path) = common::test_image("camera.png") else {
+        return;
+    };
+    assert!(matches!(
+        load_rgb8(&path),
+        Err(ImageInputError::Grayscale { .. })
+    ));
+}
