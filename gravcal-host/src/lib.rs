@@ -10,7 +10,12 @@
 //! | [`recording`] | Stray Scanner and EuRoC / TUM-VI recordings, read and written |
 //! | [`labels`] | gravity labels in the camera frame (paper section 3.2) |
 //! | [`sequence_prior`] | the prior at frame times with the per-sequence IMU → camera fit (section 3.3) |
+//! | [`cli_backbone`] | the `assets`, `backbone` and `bench` subcommands |
+//! | [`backbone`] | EfficientNet-Lite0 weights → ONNX → tract, camera models, the fused remap |
+
 pub mod atomic;
+pub mod backbone;
+pub mod cli_backbone;
 pub mod imu_csv;
 pub mod labels;
 pub mod prior;

@@ -1,5 +1,6 @@
 //! The `gravcal` command-line tool.
 use clap::{Parser, Subcommand};
+use gravcal_host::cli_backbone;
 
 mod cli;
 
@@ -13,23 +14,44 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The main job on built-in defaults: simulate, filter, score, calibrate.
+    Demo(cli::demo::DemoArgs),
     /// Run the Mahony gravity prior over an IMU CSV (prints an error table if the file has a reference).
     Prior(cli::prior::PriorArgs),
     /// Choose filter gains on tuning trials and report them on held-out trials.
     TunePrior(cli::prior::TuneArgs),
     /// Write a simulated IMU stream (with its truth) as CSV.
     SimulateImu(cli::simulate::SimulateImuArgs),
-    /// The main job on built-in defaults: simulate, filter, score, calibrate.
-    Demo(cli::demo::DemoArgs),
+    /// Downloaded assets (backbone weights) in the cache ($GRAVCAL_HOME).
+    #[command(subcommand)]
+    Assets(cli_backbone::AssetsCommand),
+    /// The ImageNet backbone: classify, features, ONNX path.
+    #[command(subcommand)]
+    Backbone(cli_backbone::BackboneCommand),
+    /// Remap and backbone latency on this machine.
+    Bench(cli_backbone::BenchArgs),
 }
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    let result = match &cli.command {
-        Command::Prior(a) => cli::prior::run(a),
-        Command::TunePrior(a) => cli::prior::tune(a),
-        Command::SimulateImu(a) => cli::simulate::run(a),
-        Command::Demo(a) => cli::demo::run(a),
+    let result = match cli.command {
+        Command::Demo(a) => cli::demo::run(&a),
+        Command::Prior(a) => cli::prior::run(&a),
+        Command::TunePrior(a) => cli::prior::tune(&a),
+        Command::SimulateImu(a) => cli::simulate::run(&a),
+        // The backbone commands print their error chain themselves and exit non-zero.
+        Command::Assets(c) => {
+            cli_backbone::exit_on_error(cli_backbone::assets(c));
+            Ok(())
+        }
+        Command::Backbone(c) => {
+            cli_backbone::exit_on_error(cli_backbone::backbone(c));
+            Ok(())
+        }
+        Command::Bench(a) => {
+            cli_backbone::exit_on_error(cli_backbone::bench(a));
+            Ok(())
+        }
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
