@@ -8,6 +8,10 @@
 //! | [`mahony`] | the Mahony explicit complementary filter that produces the IMU gravity prior |
 //! | [`procrustes`] | streaming Orthogonal Procrustes (Kabsch) for `R_imu→cam` |
 //! | `sim` (feature `sim`) | a deterministic, seeded IMU stream simulator |
+//! | [`blob`] | the weights-blob format of the heads (f32 / int8, CRC-32), zero-copy validating parser; writer behind feature `blob-writer` |
+//! | [`heads`] | PriorMLP + FiLM, correction head (δx, δy, τ), image head, in f32 or int8 |
+//! | [`fusion`] | gate fusion `g = normalize(τ g_img + (1−τ) g_corr)` |
+//! | [`crc32`] | the blob's checksum |
 //!
 //! Vectors and rotations are nalgebra types (`no_std`, `libm` math): users of nalgebra on the
 //! host get them without conversion, and the firmware pays nothing for the interop.
@@ -15,6 +19,12 @@
 #![forbid(unsafe_code)]
 #![warn(missing_docs)]
 
+pub mod blob;
+pub mod crc32;
+pub mod fusion;
 pub mod geometry;
+pub mod heads;
+#[cfg(test)]
+mod test_support;
 
 pub use nalgebra;
