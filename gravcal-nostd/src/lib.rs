@@ -24,6 +24,9 @@ pub mod crc32;
 pub mod fusion;
 pub mod geometry;
 pub mod heads;
+pub mod mahony;
+mod math;
+pub mod procrustes;
 #[cfg(test)]
 mod test_support;
 
