@@ -3,12 +3,14 @@
 //! | module | what |
 //! |---|---|
 //! | [`atomic`] | write-to-temporary-then-rename output files |
+//! | [`firmware_assets`] | the firmware example's flash assets and golden output (synthetic heads and features) |
 //! | [`heads_blob`] | heads-blob writers with `Vec`, int8 calibration, seeded synthetic heads |
 //! | [`imu_csv`] | IMU streams as CSV, columns found by name |
 //! | [`prior`] | the Mahony gravity prior over a stream, and its output file |
 //! | [`prior_eval`] | scoring the prior against simulated, motion-capture or phone references |
 //! | [`stats`] | mean / median / P90 / P95 of angular errors |
 pub mod atomic;
+pub mod firmware_assets;
 pub mod heads_blob;
 pub mod imu_csv;
 pub mod prior;
