@@ -23,6 +23,7 @@ mod golden;
 mod imu_source;
 mod measure;
 mod out;
+mod sqrt_check;
 
 use core::cell::RefCell;
 use cortex_m_rt::entry;
@@ -119,6 +120,8 @@ fn main() -> ! {
         "measure sizes: .text {text} B, .rodata {rodata} B, .data {data} B, .bss {bss} B, stack region {} B",
         measure::stack_size()
     ));
+
+    sqrt_check::run(&counter);
 
     let golden = Golden::parse(FRAMES).unwrap_or_else(|e| fail(format_args!("frames.bin: {e:?}")));
     let h = golden.header;

@@ -1,6 +1,7 @@
 //! GravCal's embedded core: everything that must run on a microcontroller.
 //!
-//! `#![no_std]`, no allocation, no `unsafe`. One module per concept of the paper:
+//! `#![no_std]`, no allocation, no `unsafe` (except one `asm!` behind the opt-in `hw-sqrt`
+//! feature: the FPU's square root on ARM hard-float targets, see `math`). One module per concept of the paper:
 //!
 //! | module | what |
 //! |---|---|
@@ -16,7 +17,9 @@
 //! Vectors and rotations are nalgebra types (`no_std`, `libm` math): users of nalgebra on the
 //! host get them without conversion, and the firmware pays nothing for the interop.
 #![no_std]
-#![forbid(unsafe_code)]
+// No unsafe anywhere, except the one `asm!` of the opt-in `hw-sqrt` feature (see `math`).
+#![cfg_attr(not(feature = "hw-sqrt"), forbid(unsafe_code))]
+#![cfg_attr(feature = "hw-sqrt", deny(unsafe_code))]
 #![warn(missing_docs)]
 
 pub mod blob;
