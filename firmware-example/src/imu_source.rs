@@ -1,28 +1,21 @@
-//! The IMU stream the example feeds to the simulated MPU-6050.
-use gravcal_nostd::nalgebra::{UnitQuaternion, Vector3};
+//! The IMU stream the example feeds to the simulated MPU-6050: gravcal-nostd's seeded
+//! simulator (handheld phone motion, phone-grade sensor errors, 200 Hz).
+use gravcal_nostd::sim::{ImuSample, ImuSimulator, Profile, SensorModel, SimConfig};
 
-/// One IMU sample for the example: time (s), gyro (rad/s), accelerometer (m/s²), body frame.
-pub struct ImuIn {
-    /// Time, s.
-    pub t_s: f64,
-    /// Gyro, rad/s.
-    pub gyro_rad_s: Vector3<f32>,
-    /// Specific force, m/s².
-    pub accel_m_s2: Vector3<f32>,
+/// Profile, sensor model and rate of the example's stream (the seed and duration come from
+/// `frames.bin`). The host's `gravcal_host::firmware_assets` uses the same; the firmware's
+/// bit-exact Mahony check fails if they ever differ.
+pub fn sim_config(seed: u32) -> SimConfig {
+    SimConfig::new(Profile::Handheld, SensorModel::phone())
+        .with_rate_hz(RATE_HZ)
+        .with_seed(seed as u64)
 }
 
-/// TEMPORARY stand-in for `gravcal_nostd::sim` until it lands on main: a constant-rate
-/// rotation about a tilted axis at 200 Hz, exact gyro and accelerometer, no noise.
-pub fn imu_samples(_seed: u32, duration_s: f32) -> impl Iterator<Item = ImuIn> {
-    let n = (duration_s * 200.0) as usize;
-    let w = Vector3::new(0.3f32, -0.2, 0.1);
-    (0..n).map(move |i| {
-        let t = i as f32 / 200.0;
-        let q = UnitQuaternion::from_scaled_axis(w * t);
-        ImuIn {
-            t_s: i as f64 / 200.0,
-            gyro_rad_s: w,
-            accel_m_s2: q.inverse_transform_vector(&Vector3::new(0.0, 0.0, 9.80665)),
-        }
-    })
+/// IMU rate of the example, Hz.
+pub const RATE_HZ: f64 = 200.0;
+
+/// The first `duration_s · RATE_HZ` samples of the seeded simulator.
+pub fn imu_samples(seed: u32, duration_s: f32) -> impl Iterator<Item = ImuSample> {
+    let n = (duration_s as f64 * RATE_HZ) as usize;
+    ImuSimulator::new(sim_config(seed)).take(n)
 }

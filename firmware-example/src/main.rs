@@ -181,7 +181,7 @@ fn main() -> ! {
     for (i, s) in imu_source::imu_samples(h.seed, h.duration_s).enumerate() {
         let dt = match prev_t {
             Some(p) => (s.t_s - p) as f32,
-            None => 1.0 / 200.0,
+            None => (1.0 / imu_source::RATE_HZ) as f32,
         };
         prev_t = Some(s.t_s);
         part.borrow_mut()

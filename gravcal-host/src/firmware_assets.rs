@@ -34,7 +34,7 @@ use gravcal_nostd::geometry::try_normalize;
 use gravcal_nostd::heads::{self, Features, HeadsOutput, Scratch};
 use gravcal_nostd::mahony::{Mahony, MahonySettings};
 use gravcal_nostd::nalgebra::Matrix3;
-use gravcal_nostd::nalgebra::{UnitQuaternion, Vector3};
+use gravcal_nostd::sim::{ImuSample, ImuSimulator, Profile, SensorModel, SimConfig};
 use std::fmt::Write as _;
 
 /// Dimensions of the int8 heads in flash: the paper's C = 1280 (EfficientNet pooled features).
@@ -136,7 +136,12 @@ fn push_f32s(out: &mut Vec<u8>, v: &[f32]) {
 /// Computes every asset. Deterministic: same bytes on every run and platform.
 pub fn generate() -> Result<FirmwareAssets, AssetsError> {
     // Heads: synthetic, seeded; activation scales calibrated on other seeded samples.
-    let wq = HeadsWeights::synthetic(INT8_DIMS, 0x6c61_6265, 0.02);
+    let mut wq = HeadsWeights::synthetic(INT8_DIMS, 0x6c61_6265, 0.02);
+    // Smaller output layers keep tanh and the image direction out of saturation, so the
+    // check exercises the whole range of the nonlinearities rather than ±45° everywhere.
+    for layer in [3, 5] {
+        wq.weights[layer].iter_mut().for_each(|w| *w *= 0.2);
+    }
     let wf = HeadsWeights::synthetic(F32_DIMS, 0x6c61_6266, 0.02);
     let mut rng = SplitMix64(77);
     let calib: Vec<_> = (0..48)
@@ -178,7 +183,7 @@ pub fn generate() -> Result<FirmwareAssets, AssetsError> {
     for (i, s) in imu_samples(SIM_SEED, SIM_DURATION_S).enumerate() {
         let dt = match prev_t {
             Some(p) => (s.t_s - p) as f32,
-            None => 1.0 / 200.0,
+            None => (1.0 / RATE_HZ) as f32,
         };
         prev_t = Some(s.t_s);
         let out = mahony.update(&s.gyro_rad_s, &s.accel_m_s2, dt)?;
@@ -222,28 +227,20 @@ pub fn generate() -> Result<FirmwareAssets, AssetsError> {
     })
 }
 
-/// One IMU sample for the example: time (s), gyro (rad/s), accelerometer (m/s²), body frame.
-pub struct ImuIn {
-    /// Time, s.
-    pub t_s: f64,
-    /// Gyro, rad/s.
-    pub gyro_rad_s: Vector3<f32>,
-    /// Specific force, m/s².
-    pub accel_m_s2: Vector3<f32>,
+/// Profile, sensor model and rate of the example's stream (the seed and duration come from
+/// `frames.bin`). The host's `gravcal_host::firmware_assets` uses the same; the firmware's
+/// bit-exact Mahony check fails if they ever differ.
+pub fn sim_config(seed: u32) -> SimConfig {
+    SimConfig::new(Profile::Handheld, SensorModel::phone())
+        .with_rate_hz(RATE_HZ)
+        .with_seed(seed as u64)
 }
 
-/// TEMPORARY stand-in for `gravcal_nostd::sim` until it lands on main: a constant-rate
-/// rotation about a tilted axis at 200 Hz, exact gyro and accelerometer, no noise.
-pub fn imu_samples(_seed: u32, duration_s: f32) -> impl Iterator<Item = ImuIn> {
-    let n = (duration_s * 200.0) as usize;
-    let w = Vector3::new(0.3f32, -0.2, 0.1);
-    (0..n).map(move |i| {
-        let t = i as f32 / 200.0;
-        let q = UnitQuaternion::from_scaled_axis(w * t);
-        ImuIn {
-            t_s: i as f64 / 200.0,
-            gyro_rad_s: w,
-            accel_m_s2: q.inverse_transform_vector(&Vector3::new(0.0, 0.0, 9.80665)),
-        }
-    })
+/// IMU rate of the example, Hz.
+pub const RATE_HZ: f64 = 200.0;
+
+/// The first `duration_s · RATE_HZ` samples of the seeded simulator.
+pub fn imu_samples(seed: u32, duration_s: f32) -> impl Iterator<Item = ImuSample> {
+    let n = (duration_s as f64 * RATE_HZ) as usize;
+    ImuSimulator::new(sim_config(seed)).take(n)
 }

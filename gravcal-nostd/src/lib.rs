@@ -30,6 +30,8 @@ pub mod heads;
 pub mod mahony;
 mod math;
 pub mod procrustes;
+#[cfg(feature = "sim")]
+pub mod sim;
 #[cfg(test)]
 mod test_support;
 
