@@ -208,6 +208,7 @@ fn row_value(layer: &Layer<'_>, o: usize, x: &[f32], xq: &[i8]) -> f32 {
 /// Four int8 rows against one quantized input: each input byte is loaded once for four
 /// multiply-accumulates. Integer sums are exact, so this equals four [`dot_i8`] calls bit for
 /// bit; on a Cortex-M4 it takes about 2.4 instructions per MAC instead of 6.5.
+#[cfg(not(all(feature = "arm-dsp", target_arch = "arm")))]
 #[inline(always)]
 pub fn dot4_i8(rows: [&[u8]; 4], xq: &[i8]) -> [i32; 4] {
     let n = xq.len();
@@ -221,6 +222,49 @@ pub fn dot4_i8(rows: [&[u8]; 4], xq: &[i8]) -> [i32; 4] {
         a[1] += (w1 as i8 as i32) * x;
         a[2] += (w2 as i8 as i32) * x;
         a[3] += (w3 as i8 as i32) * x;
+    }
+    a
+}
+
+/// Four int8 rows against one quantized input, with the ARMv7E-M DSP instructions (feature
+/// `arm-dsp`): per four inputs one word load of the input and of each row, `SXTB16` to split
+/// bytes 0/2 and 1/3 into signed halfword pairs, and two `SMLAD` (two 16×16 multiply-adds
+/// each). Integer sums are exact, so this equals the portable kernel bit for bit.
+#[cfg(all(feature = "arm-dsp", target_arch = "arm"))]
+#[inline(always)]
+pub fn dot4_i8(rows: [&[u8]; 4], xq: &[i8]) -> [i32; 4] {
+    use crate::dsp::{smlad, sxtb16_pair};
+    let n = xq.len();
+    let (r0, r1, r2, r3) = (&rows[0][..n], &rows[1][..n], &rows[2][..n], &rows[3][..n]);
+    let m = n / 4 * 4;
+    let word = |b: &[u8]| u32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+    let (mut a0, mut a1, mut a2, mut a3) = (0i32, 0i32, 0i32, 0i32);
+    for ((((x, w0), w1), w2), w3) in xq[..m]
+        .chunks_exact(4)
+        .zip(r0[..m].chunks_exact(4))
+        .zip(r1[..m].chunks_exact(4))
+        .zip(r2[..m].chunks_exact(4))
+        .zip(r3[..m].chunks_exact(4))
+    {
+        let (xe, xo) = sxtb16_pair(u32::from_le_bytes([
+            x[0] as u8, x[1] as u8, x[2] as u8, x[3] as u8,
+        ]));
+        let (e, o) = sxtb16_pair(word(w0));
+        a0 = smlad(o, xo, smlad(e, xe, a0));
+        let (e, o) = sxtb16_pair(word(w1));
+        a1 = smlad(o, xo, smlad(e, xe, a1));
+        let (e, o) = sxtb16_pair(word(w2));
+        a2 = smlad(o, xo, smlad(e, xe, a2));
+        let (e, o) = sxtb16_pair(word(w3));
+        a3 = smlad(o, xo, smlad(e, xe, a3));
+    }
+    let mut a = [a0, a1, a2, a3];
+    for k in m..n {
+        let x = xq[k] as i32;
+        a[0] += (r0[k] as i8 as i32) * x;
+        a[1] += (r1[k] as i8 as i32) * x;
+        a[2] += (r2[k] as i8 as i32) * x;
+        a[3] += (r3[k] as i8 as i32) * x;
     }
     a
 }

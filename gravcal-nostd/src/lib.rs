@@ -1,7 +1,8 @@
 //! GravCal's embedded core: everything that must run on a microcontroller.
 //!
-//! `#![no_std]`, no allocation, no `unsafe` (except one `asm!` behind the opt-in `hw-sqrt`
-//! feature: the FPU's square root on ARM hard-float targets, see `math`). One module per concept of the paper:
+//! `#![no_std]`, no allocation, no `unsafe` (except `asm!` behind two opt-in features for
+//! Cortex-M4F-class targets: `hw-sqrt`, the FPU's square root, see `math`; `arm-dsp`, the
+//! int8 kernel with `SXTB16`/`SMLAD`, see `heads::dot4_i8`). One module per concept of the paper:
 //!
 //! | module | what |
 //! |---|---|
@@ -17,13 +18,20 @@
 //! Vectors and rotations are nalgebra types (`no_std`, `libm` math): users of nalgebra on the
 //! host get them without conversion, and the firmware pays nothing for the interop.
 #![no_std]
-// No unsafe anywhere, except the one `asm!` of the opt-in `hw-sqrt` feature (see `math`).
-#![cfg_attr(not(feature = "hw-sqrt"), forbid(unsafe_code))]
-#![cfg_attr(feature = "hw-sqrt", deny(unsafe_code))]
+// No unsafe anywhere, except the `asm!` of the opt-in `hw-sqrt` and `arm-dsp` features (see
+// `math` and `dsp`): forbidden without them, denied (with one allowed module or function)
+// with them.
+#![cfg_attr(
+    not(any(feature = "hw-sqrt", feature = "arm-dsp")),
+    forbid(unsafe_code)
+)]
+#![cfg_attr(any(feature = "hw-sqrt", feature = "arm-dsp"), deny(unsafe_code))]
 #![warn(missing_docs)]
 
 pub mod blob;
 pub mod crc32;
+#[cfg(all(feature = "arm-dsp", target_arch = "arm"))]
+mod dsp;
 pub mod fusion;
 pub mod geometry;
 pub mod heads;
