@@ -242,11 +242,18 @@ fn main() -> ! {
         heads_instr_max = heads_instr_max.max(n);
         let ho = res.unwrap_or_else(|e| fail(format_args!("frame {frame}: heads: {e}")));
         let fused = fusion::fuse(&g_prior, &ho).unwrap_or_else(|e| fail(format_args!("fuse: {e}")));
-        if bits_match(&fused, &f.int8, &ho) {
+        let mut expected_int8 = f.int8;
+        if cfg!(feature = "inject-mismatch") && frame == 5 {
+            expected_int8.tau = f32::from_bits(expected_int8.tau.to_bits() ^ 1);
+        }
+        if cfg!(feature = "inject-panic") && frame == 6 {
+            panic!("injected panic (feature inject-panic)");
+        }
+        if bits_match(&fused, &expected_int8, &ho) {
             int8_bitexact += 1;
         } else {
             failures += 1;
-            let d = max_abs_diff(&fused_values(&fused, &ho), &f.int8.values());
+            let d = max_abs_diff(&fused_values(&fused, &ho), &expected_int8.values());
             out::line(format_args!(
                 "MISMATCH frame {frame}: int8 heads differ from host by up to {d:e}"
             ));

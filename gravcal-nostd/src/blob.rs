@@ -762,6 +762,41 @@ mod tests {
         assert_eq!(parse(&b), BlobError::NonFiniteWeight(LayerId::Prior1));
     }
 
+    /// No input makes the parser panic: every truncation, and seeded random byte edits (with
+    /// and without a fixed-up CRC, so the semantic checks are reached too).
+    #[test]
+    fn parser_never_panics_on_hostile_bytes() {
+        let (f, q) = blobs();
+        for b in [&f, &q] {
+            for n in 0..b.len() {
+                assert!(HeadsBlob::parse(&b[..n]).is_err());
+            }
+        }
+        let mut rng = crate::test_support::Rng(99);
+        for i in 0..2000 {
+            let mut b = if i % 2 == 0 { f.clone() } else { q.clone() };
+            for _ in 0..1 + rng.next_u64() % 4 {
+                let pos = (rng.next_u64() % b.len() as u64) as usize;
+                b[pos] = rng.next_u64() as u8;
+            }
+            if i % 3 != 0 {
+                fix_crc(&mut b);
+            }
+            if let Ok(blob) = HeadsBlob::parse(&b) {
+                // Whatever passed validation runs without NaN or a non-unit output.
+                let mut s = crate::heads::Scratch::<96, 32>::new();
+                let g = crate::test_support::Rng(i).unit();
+                let feats = std::vec![0.7f32; 96];
+                if let Ok(o) =
+                    crate::heads::infer(&blob, &g, crate::heads::Features::F32(&feats), &mut s)
+                {
+                    assert!(o.tau.is_finite() && (0.0..=1.0).contains(&o.tau));
+                    assert!((o.g_img.norm() - 1.0).abs() < 1e-5);
+                }
+            }
+        }
+    }
+
     #[test]
     fn accumulator_bound_is_checked_where_it_bites() {
         assert!(row_fits_i32(4096 * 127));
