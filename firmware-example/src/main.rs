@@ -296,18 +296,14 @@ fn main() -> ! {
         }
 
         let g = fused.g_cam;
-        out::line(format_args!(
-            "frame {frame} imu {i} tau {:.6} dx {:.6} dy {:.6} g_cam ({:.6}, {:.6}, {:.6}) bits {:08x} {:08x} {:08x}",
+        out::frame(
+            frame,
+            i,
             fused.tau,
             fused.delta_x_rad,
             fused.delta_y_rad,
-            g.x,
-            g.y,
-            g.z,
-            g.x.to_bits(),
-            g.y.to_bits(),
-            g.z.to_bits()
-        ));
+            [g.x, g.y, g.z],
+        );
         frame += 1;
     }
     if frame != h.n_frames {
