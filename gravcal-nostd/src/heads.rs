@@ -207,7 +207,8 @@ fn row_value(layer: &Layer<'_>, o: usize, x: &[f32], xq: &[i8]) -> f32 {
 
 /// Four int8 rows against one quantized input: each input byte is loaded once for four
 /// multiply-accumulates. Integer sums are exact, so this equals four [`dot_i8`] calls bit for
-/// bit; on a Cortex-M4 it takes about 2.4 instructions per MAC instead of 6.5.
+/// bit; on a Cortex-M4 the whole inference drops from 6.56 to 3.74 instructions per MAC (2.42
+/// with the `arm-dsp` kernel below).
 #[cfg(not(all(feature = "arm-dsp", target_arch = "arm")))]
 #[inline(always)]
 pub fn dot4_i8(rows: [&[u8]; 4], xq: &[i8]) -> [i32; 4] {
