@@ -512,6 +512,52 @@ mod tests {
         }
     }
 
+    /// The paper's equations written out in f64 straight from the weight arrays, as an
+    /// independent reference for the f32 path: FiLM rows 0..C are γ and C..2C β, the
+    /// correction head reads f̃ and the image head raw f, δ = 45°·tanh, τ = sigmoid.
+    #[test]
+    fn f32_heads_match_an_f64_reference_of_the_paper() {
+        let m = Model::random(small_dims(), 51);
+        let d = m.dims;
+        let lin = |i: usize, x: &[f64], relu: bool| -> Vec<f64> {
+            let (k, n) = d.shape(crate::blob::LAYERS[i]);
+            (0..n)
+                .map(|o| {
+                    let v = (0..k).map(|j| m.w[i][o * k + j] as f64 * x[j]).sum::<f64>()
+                        + m.b[i][o] as f64;
+                    if relu { v.max(0.0) } else { v }
+                })
+                .collect()
+        };
+        let bytes = m.f32_blob();
+        let blob = HeadsBlob::parse(&bytes).unwrap();
+        let mut s = Scratch::<96, 32>::new();
+        for (g, f) in calib(52, 10, 96) {
+            let f64s: Vec<f64> = f.iter().map(|&v| v as f64).collect();
+            let hp = lin(0, &[g.x as f64, g.y as f64, g.z as f64], true);
+            let gb = lin(1, &hp, false);
+            let c = d.features;
+            let film: Vec<f64> = (0..c).map(|i| gb[i] * f64s[i] + gb[c + i]).collect();
+            let h = lin(3, &lin(2, &film, true), false);
+            let img = lin(5, &lin(4, &f64s, true), false);
+            let n = (img[0] * img[0] + img[1] * img[1] + img[2] * img[2]).sqrt();
+            let out = infer(&blob, &g, Features::F32(&f), &mut s).unwrap();
+            let close = |a: f32, b: f64| (a as f64 - b).abs() < 1e-4 * (1.0 + b.abs());
+            assert!(close(
+                out.delta_x_rad,
+                core::f64::consts::FRAC_PI_4 * h[0].tanh()
+            ));
+            assert!(close(
+                out.delta_y_rad,
+                core::f64::consts::FRAC_PI_4 * h[1].tanh()
+            ));
+            assert!(close(out.tau, 1.0 / (1.0 + (-h[2]).exp())));
+            for (a, b) in out.g_img.iter().zip(&img) {
+                assert!(close(*a, b / n));
+            }
+        }
+    }
+
     #[test]
     fn tau_bias_minus_three_gives_about_0_047() {
         let mut m = Model::random(small_dims(), 12);
