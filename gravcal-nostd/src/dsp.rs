@@ -3,8 +3,8 @@
 //! Stable Rust has no intrinsics for them (`core::arch::arm`'s DSP intrinsics are unstable),
 //! and LLVM does not form them from portable code. Measured on the whole C=1280 inference in
 //! `firmware-example` (QEMU, M4): 3.74 instructions per MAC with the portable kernel, 2.42 with
-//! these (the loop itself is ~1.6: per 4 inputs and 4 rows, 5 loads, 10 SXTB16, 8 SMLAD and
-//! the loop). Only enable the feature
+//! these (the inner loop is 30 instructions per 4 inputs × 4 rows, 1.9 per MAC: 5 loads,
+//! 10 SXTB16, 8 SMLAD, 4 reloads of spilled pointers, the loop). Only enable the feature
 //! for cores with the DSP extension (Cortex-M4/M7, and M33/M55 built with it): elsewhere these
 //! instructions are undefined.
 #![allow(unsafe_code)]
