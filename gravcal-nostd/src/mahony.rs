@@ -36,6 +36,21 @@ use nalgebra::{Quaternion, Unit, UnitQuaternion, Vector3};
 use crate::geometry::{UnitVec3, Vec3};
 use crate::math::sqrtf;
 
+/// `x` limited to `[lo, hi]` with plain comparisons: `f32::clamp`/`min`/`max` become `fminf`/
+/// `fmaxf` library calls on the Cortex-M4F (its FPU has no min/max instruction). Inputs here
+/// are validated finite, so the NaN semantics of `f32::clamp` are not needed; the result is
+/// bit-identical.
+#[inline(always)]
+fn clamp(x: f32, lo: f32, hi: f32) -> f32 {
+    if x < lo {
+        lo
+    } else if x > hi {
+        hi
+    } else {
+        x
+    }
+}
+
 /// Standard gravity, m/s².
 pub const STANDARD_GRAVITY: f32 = 9.80665;
 
@@ -362,9 +377,9 @@ impl Mahony {
         } else {
             let timeout = s.recovery_timeout_s;
             self.rejected_s = if agrees {
-                (self.rejected_s - 9.0 * dt_s).max(0.0)
+                clamp(self.rejected_s - 9.0 * dt_s, 0.0, timeout)
             } else {
-                (self.rejected_s + dt_s).min(timeout)
+                clamp(self.rejected_s + dt_s, 0.0, timeout)
             };
             if self.rejected_s >= timeout && !agrees {
                 self.recovering = true;
@@ -389,16 +404,16 @@ impl Mahony {
             if !initialising && s.ki > 0.0 {
                 let k = s.ki * dt_s;
                 let bmax = s.max_bias_rad_s;
-                self.bias[0] = (self.bias[0] - k * ex).clamp(-bmax, bmax);
-                self.bias[1] = (self.bias[1] - k * ey).clamp(-bmax, bmax);
-                self.bias[2] = (self.bias[2] - k * ez).clamp(-bmax, bmax);
+                self.bias[0] = clamp(self.bias[0] - k * ex, -bmax, bmax);
+                self.bias[1] = clamp(self.bias[1] - k * ey, -bmax, bmax);
+                self.bias[2] = clamp(self.bias[2] - k * ez, -bmax, bmax);
             }
             wx += kp * ex;
             wy += kp * ey;
             wz += kp * ez;
         }
         if initialising {
-            self.t_init_s = (self.t_init_s + dt_s).min(s.init_period_s);
+            self.t_init_s = clamp(self.t_init_s + dt_s, 0.0, s.init_period_s);
         }
 
         // q ← normalize(q + ½ dt q ⊗ (0, ω)). The norm is ≥ 1 before normalising, so this cannot
