@@ -8,12 +8,15 @@ use serde::Serialize;
 
 use crate::atomic::write_atomic;
 use crate::backbone::assets::{AssetError, Assets};
-use crate::backbone::bench::{BenchError, run_bench};
+use crate::backbone::bench::{BenchError, profile_ops, run_bench};
 use crate::backbone::camera::{Camera, CameraError};
+use crate::backbone::efficientnet::EfficientNetLite;
 use crate::backbone::image_input::{ImageInputError, RgbFrame, load_rgb8};
 use crate::backbone::manifest::{Manifest, ManifestError};
+use crate::backbone::onnx_writer::{ExportOptions, Padding, write_efficientnet_onnx};
 use crate::backbone::remap::{Aspect, Normalization, RemapError, RemapTable, TargetSpec};
 use crate::backbone::runtime::{Backbone, BackboneError, RuntimeOptions, top_k};
+use crate::backbone::torch_checkpoint::Checkpoint;
 
 /// Everything a backbone subcommand can fail with.
 #[derive(Debug, thiserror::Error)]
@@ -41,6 +44,8 @@ pub enum CliError {
     },
     #[error("give --camera or --intrinsics, not both")]
     CameraArgs,
+    #[error("{0}")]
+    Args(String),
 }
 
 impl From<AssetError> for CliError {
@@ -116,6 +121,31 @@ pub enum BackboneCommand {
     },
     /// Print the path of the cached ONNX backbone (fetching it if needed).
     OnnxPath,
+    /// Write the Lite0 ONNX graph (and its manifest) with non-default options: extra block
+    /// outputs, another padding or normalization (for probes and the trainer).
+    Export {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, value_enum, default_value_t = PaddingArg::TfSame)]
+        padding: PaddingArg,
+        /// Comma-separated block indices to expose as outputs `block_{i}`.
+        #[arg(long, value_delimiter = ',')]
+        block_outputs: Vec<usize>,
+        /// Input normalization mean (R,G,B on 0..=255) written to the manifest.
+        #[arg(long, value_delimiter = ',', default_values_t = [127.0, 127.0, 127.0])]
+        mean: Vec<f32>,
+        /// Input normalization std (R,G,B on 0..=255) written to the manifest.
+        #[arg(long, value_delimiter = ',', default_values_t = [128.0, 128.0, 128.0])]
+        std: Vec<f32>,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PaddingArg {
+    /// TensorFlow "same" (what the weights were trained with).
+    TfSame,
+    /// Symmetric kernel/2 (for comparison).
+    Symmetric,
 }
 
 /// `gravcal bench`
@@ -127,6 +157,12 @@ pub struct BenchArgs {
     /// Timed runs of the backbone at batch 1 (batch 8 uses a quarter).
     #[arg(long, default_value_t = 20)]
     pub iters: usize,
+    /// Also print tract's time per operator kind (batch 1, 1 thread).
+    #[arg(long)]
+    pub profile: bool,
+    /// Run the convolutions channel-last (tract's `conv_nhwc` rewrite).
+    #[arg(long)]
+    pub nhwc: bool,
     #[command(flatten)]
     pub backbone: BackboneArg,
 }
@@ -261,6 +297,49 @@ pub fn backbone(cmd: BackboneCommand) -> Result<(), CliError> {
             })?;
             Ok(())
         }
+        BackboneCommand::Export {
+            out,
+            padding,
+            block_outputs,
+            mean,
+            std,
+        } => {
+            if mean.len() != 3 || std.len() != 3 {
+                return Err(CliError::Args(
+                    "--mean and --std take three comma-separated values (R,G,B)".into(),
+                ));
+            }
+            let pth = Assets::from_env()?.ensure_weights(&mut progress)?;
+            let ckpt = Checkpoint::open(&pth).map_err(AssetError::from)?;
+            let net = EfficientNetLite::lite0_from_checkpoint(&ckpt).map_err(AssetError::from)?;
+            let opts = ExportOptions {
+                padding: match padding {
+                    PaddingArg::TfSame => Padding::TfSame,
+                    PaddingArg::Symmetric => Padding::Symmetric,
+                },
+                block_outputs,
+                ..ExportOptions::default()
+            };
+            write_efficientnet_onnx(&net, &opts, &out).map_err(AssetError::from)?;
+            let three = |v: &[f32]| [v[0], v[1], v[2]];
+            let manifest = Manifest {
+                mean: three(&mean),
+                std: three(&std),
+                ..Manifest::lite0()
+            };
+            manifest
+                .validate()
+                .map_err(|message| ManifestError::Invalid {
+                    path: Manifest::path_for(&out),
+                    message,
+                })?;
+            manifest.write_for(&out).map_err(|source| CliError::Write {
+                path: Manifest::path_for(&out),
+                source,
+            })?;
+            println!("{}", out.display());
+            Ok(())
+        }
         BackboneCommand::OnnxPath => {
             let p = Assets::from_env()?.ensure_backbone(&mut progress)?;
             println!("{}", p.display());
@@ -273,7 +352,29 @@ pub fn backbone(cmd: BackboneCommand) -> Result<(), CliError> {
 pub fn bench(args: BenchArgs) -> Result<(), CliError> {
     let path = resolve_backbone(&args.backbone)?;
     let manifest = Manifest::for_model(&path)?;
-    let report = run_bench(&path, &manifest, 200, args.iters.max(1))?;
+    let layout = RuntimeOptions {
+        nhwc: args.nhwc,
+        ..RuntimeOptions::default()
+    };
+    if args.profile {
+        let ops = profile_ops(&path, &manifest, layout, args.iters.max(1))?;
+        let total: f64 = ops.iter().map(|o| o.ms).sum();
+        eprintln!(
+            "{:<40} {:>6} {:>9} {:>6}",
+            "tract op (batch 1, 1 thread)", "nodes", "ms", "%"
+        );
+        for o in &ops {
+            eprintln!(
+                "{:<40} {:>6} {:>9.3} {:>5.1}%",
+                o.op,
+                o.nodes,
+                o.ms,
+                100.0 * o.ms / total.max(1e-12)
+            );
+        }
+        eprintln!("{:<40} {:>6} {:>9.3}", "total", "", total);
+    }
+    let report = run_bench(&path, &manifest, 200, args.iters.max(1), layout)?;
     if args.json {
         println!(
             "{}",

@@ -120,6 +120,7 @@ pub fn bench_backbone(
     let bb = Backbone::load_with_manifest(path, manifest.clone(), options)?;
     let input: Vec<f32> = synthetic_frame(bb.input_len(), 1, 11)
         .into_iter()
+        .take(bb.input_len())
         .map(|b| (f32::from(b) - 127.0) / 128.0)
         .collect();
     bb.run(&input)?;
@@ -138,6 +139,7 @@ pub fn run_bench(
     manifest: &Manifest,
     remap_iters: usize,
     backbone_iters: usize,
+    layout: RuntimeOptions,
 ) -> Result<BenchReport, BenchError> {
     let remap_ms = bench_remap(&Normalization::from_manifest(manifest), remap_iters)?;
     let mut backbone_ms = BTreeMap::new();
@@ -148,7 +150,12 @@ pub fn run_bench(
             } else {
                 backbone_iters.div_ceil(4).max(2)
             };
-            let s = bench_backbone(path, manifest, RuntimeOptions { batch, threads }, iters)?;
+            let options = RuntimeOptions {
+                batch,
+                threads,
+                ..layout
+            };
+            let s = bench_backbone(path, manifest, options, iters)?;
             backbone_ms.insert(format!("batch{batch}_threads{threads}"), s);
         }
     }
@@ -177,6 +184,83 @@ impl BenchReport {
         }
         s
     }
+}
+
+/// Time spent in one kind of tract operator during a run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct OpTime {
+    /// tract's operator name after optimization (e.g. `Optimized*`, `DepthWise`).
+    pub op: String,
+    /// Nodes of that kind in the plan.
+    pub nodes: usize,
+    /// Milliseconds per run (per batch, not per image), median over runs.
+    pub ms: f64,
+}
+
+/// Per-operator time of the optimized plan: each node's evaluation timed, summed by
+/// operator name, the median over `iters` runs. Sorted by time, largest first.
+pub fn profile_ops(
+    path: &Path,
+    manifest: &Manifest,
+    options: RuntimeOptions,
+    iters: usize,
+) -> Result<Vec<OpTime>, BenchError> {
+    use tract_onnx::prelude::*;
+    use tract_onnx::tract_core::plan::eval;
+
+    let bb = Backbone::load_with_manifest(path, manifest.clone(), options)?;
+    let input: Vec<f32> = synthetic_frame(bb.input_len(), 1, 11)
+        .into_iter()
+        .take(bb.input_len())
+        .map(|b| (f32::from(b) - 127.0) / 128.0)
+        .collect();
+    let run_err = |e: TractError| BenchError::Backbone(BackboneError::Run(format!("{e:#}")));
+    let tensor = Tensor::from_shape(
+        &[
+            options.batch,
+            3,
+            manifest.input_height,
+            manifest.input_width,
+        ],
+        &input,
+    )
+    .map_err(run_err)?;
+    let mut state = bb.plan().spawn().map_err(run_err)?;
+    let mut per_run: BTreeMap<String, (usize, Vec<f64>)> = BTreeMap::new();
+    for it in 0..=iters {
+        let mut this: BTreeMap<String, (usize, f64)> = BTreeMap::new();
+        state
+            .run_plan_with_eval(
+                tvec!(tensor.clone().into_tvalue()),
+                |ctx, st, node, inputs| {
+                    let start = Instant::now();
+                    let r = eval(ctx, st, node, inputs);
+                    let e = this.entry(node.op().name().to_string()).or_default();
+                    e.0 += 1;
+                    e.1 += start.elapsed().as_secs_f64() * 1e3;
+                    r
+                },
+            )
+            .map_err(run_err)?;
+        if it == 0 {
+            continue; // warm-up
+        }
+        for (op, (n, ms)) in this {
+            let e = per_run.entry(op).or_default();
+            e.0 = n;
+            e.1.push(ms);
+        }
+    }
+    let mut out: Vec<OpTime> = per_run
+        .into_iter()
+        .map(|(op, (nodes, mut t))| OpTime {
+            op,
+            nodes,
+            ms: Stats::of(&mut t).median,
+        })
+        .collect();
+    out.sort_by(|a, b| b.ms.total_cmp(&a.ms));
+    Ok(out)
 }
 
 #[cfg(test)]

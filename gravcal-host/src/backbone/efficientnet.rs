@@ -110,6 +110,34 @@ pub fn same_padding(input: usize, kernel: usize, stride: usize) -> (usize, usize
     (total / 2, total - total / 2, out)
 }
 
+/// Folds an inference-mode BatchNorm into the convolution before it: returns the weight
+/// scaled by `gamma / sqrt(var + eps)` per output channel (`weight` is `[out, ...]`) and the
+/// bias `beta + (bias - mean) * gamma / sqrt(var + eps)`. For the trainer, whose fine-tuned
+/// blocks keep BatchNorm frozen, to hand its weights to [`Conv`].
+pub fn fold_batchnorm(
+    weight: &[f32],
+    bias: Option<&[f32]>,
+    gamma: &[f32],
+    beta: &[f32],
+    mean: &[f32],
+    var: &[f32],
+    eps: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    let out_ch = gamma.len();
+    let per_out = weight.len() / out_ch.max(1);
+    let mut w = weight.to_vec();
+    let mut b = vec![0.0; out_ch];
+    for o in 0..out_ch {
+        let scale = gamma[o] / (var[o] + eps).sqrt();
+        for v in &mut w[o * per_out..(o + 1) * per_out] {
+            *v *= scale;
+        }
+        let b0 = bias.map_or(0.0, |b| b[o]);
+        b[o] = beta[o] + (b0 - mean[o]) * scale;
+    }
+    (w, b)
+}
+
 fn fold_conv(
     ckpt: &Checkpoint,
     conv: &str,
@@ -125,16 +153,15 @@ fn fold_conv(
     let beta = ckpt.get(&format!("{bn}.bias"), &[out_ch])?;
     let mean = ckpt.get(&format!("{bn}.running_mean"), &[out_ch])?;
     let var = ckpt.get(&format!("{bn}.running_var"), &[out_ch])?;
-    let per_out = in_per_group * k * k;
-    let mut weight = w.data.clone();
-    let mut bias = vec![0.0; out_ch];
-    for o in 0..out_ch {
-        let scale = gamma.data[o] / (var.data[o] + BN_EPS).sqrt();
-        for v in &mut weight[o * per_out..(o + 1) * per_out] {
-            *v *= scale;
-        }
-        bias[o] = beta.data[o] - mean.data[o] * scale;
-    }
+    let (weight, bias) = fold_batchnorm(
+        &w.data,
+        None,
+        &gamma.data,
+        &beta.data,
+        &mean.data,
+        &var.data,
+        BN_EPS,
+    );
     Ok(Conv {
         name: conv.to_string(),
         in_ch: in_per_group * groups,

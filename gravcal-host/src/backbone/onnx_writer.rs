@@ -26,11 +26,25 @@ pub const FEATURES_NAME: &str = "features";
 /// Name of the ImageNet logits output: `[N, 1000]`.
 pub const LOGITS_NAME: &str = "logits";
 
+/// How convolutions pad their input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Padding {
+    /// TensorFlow "same": `ceil(in / stride)` outputs, the odd extra row/column of padding
+    /// at the bottom/right. What the Lite0 weights were trained with (default).
+    #[default]
+    TfSame,
+    /// PyTorch-style symmetric `kernel / 2` on every side (for comparison only: it shifts
+    /// stride-2 layers by half a pixel against the training).
+    Symmetric,
+}
+
 /// What to put in the graph besides the backbone itself.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ExportOptions {
     /// Input height and width (224 for the ImageNet weights).
     pub input_hw: (usize, usize),
+    /// Convolution padding.
+    pub padding: Padding,
     /// Emit the classifier's logits as a second output.
     pub logits: bool,
     /// Block indices (0-based) whose output becomes an extra graph output named `block_{i}`,
@@ -45,6 +59,7 @@ impl Default for ExportOptions {
     fn default() -> Self {
         ExportOptions {
             input_hw: (224, 224),
+            padding: Padding::TfSame,
             logits: true,
             block_outputs: Vec::new(),
             neck: Vec::new(),
@@ -70,6 +85,7 @@ pub enum OnnxWriteError {
 }
 
 struct GraphBuilder {
+    padding: Padding,
     nodes: Vec<pb::NodeProto>,
     initializers: Vec<pb::TensorProto>,
 }
@@ -155,8 +171,12 @@ impl GraphBuilder {
                 found: c,
             });
         }
-        let (pt, pb_, oh) = same_padding(hw.0, conv.kernel, conv.stride);
-        let (pl, pr, ow) = same_padding(hw.1, conv.kernel, conv.stride);
+        let (mut pt, mut pb_, oh) = same_padding(hw.0, conv.kernel, conv.stride);
+        let (mut pl, mut pr, ow) = same_padding(hw.1, conv.kernel, conv.stride);
+        if self.padding == Padding::Symmetric {
+            let p = conv.kernel / 2;
+            (pt, pb_, pl, pr) = (p, p, p, p);
+        }
         let wname = format!("{}.weight", conv.name);
         let bname = format!("{}.bias", conv.name);
         self.initializers.push(float_tensor(
@@ -228,6 +248,7 @@ pub fn efficientnet_to_onnx(
         });
     }
     let mut g = GraphBuilder {
+        padding: opts.padding,
         nodes: Vec::new(),
         initializers: vec![
             float_tensor("relu6.min", &[], &[0.0]),

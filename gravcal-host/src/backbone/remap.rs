@@ -309,9 +309,9 @@ impl RemapTable {
                     + w2 * f32::from(bot[c])
                     + w3 * f32::from(bot[c + 3])
             };
-            r_out[i] = px(0).mul_add(sr, br);
-            g_out[i] = px(1).mul_add(sg, bg);
-            b_out[i] = px(2).mul_add(sb, bb);
+            r_out[i] = px(0) * sr + br;
+            g_out[i] = px(1) * sg + bg;
+            b_out[i] = px(2) * sb + bb;
         }
         Ok(())
     }

@@ -44,6 +44,8 @@ pub struct RuntimeOptions {
     pub batch: usize,
     /// Threads for tract's matrix products (1: no thread pool).
     pub threads: usize,
+    /// Run convolutions channel-last: tract's `conv_nhwc` rewrite before optimization.
+    pub nhwc: bool,
 }
 
 impl Default for RuntimeOptions {
@@ -51,6 +53,7 @@ impl Default for RuntimeOptions {
         RuntimeOptions {
             batch: 1,
             threads: 1,
+            nhwc: false,
         }
     }
 }
@@ -94,7 +97,7 @@ impl Backbone {
         manifest: Manifest,
         options: RuntimeOptions,
     ) -> Result<Self, BackboneError> {
-        let typed = Self::typed_model(path, &manifest, options.batch)?;
+        let typed = Self::typed_model(path, &manifest, &options)?;
         let shape_err = |message: String| BackboneError::Shape {
             path: path.to_path_buf(),
             message,
@@ -134,8 +137,9 @@ impl Backbone {
     pub fn typed_model(
         path: &Path,
         manifest: &Manifest,
-        batch: usize,
+        options: &RuntimeOptions,
     ) -> Result<TypedModel, BackboneError> {
+        let batch = options.batch;
         let err = load_err(path);
         let mut model = tract_onnx::onnx().model_for_path(path).map_err(&err)?;
         model
@@ -147,7 +151,22 @@ impl Backbone {
         let mut outputs = vec![manifest.feature_output.clone()];
         outputs.extend(manifest.logits_output.clone());
         model.select_outputs_by_name(&outputs).map_err(&err)?;
-        model.into_optimized().map_err(&err)
+        let mut typed = model.into_typed().map_err(&err)?;
+        typed.declutter().map_err(&err)?;
+        if options.nhwc {
+            use tract_onnx::tract_core::transform::get_transform;
+            let t =
+                get_transform("conv_nhwc")
+                    .map_err(&err)?
+                    .ok_or_else(|| BackboneError::Load {
+                        path: path.to_path_buf(),
+                        message: "tract has no conv_nhwc transform".into(),
+                    })?;
+            t.transform(&mut typed).map_err(&err)?;
+            typed.declutter().map_err(&err)?;
+        }
+        typed.optimize().map_err(&err)?;
+        Ok(typed)
     }
 
     pub fn manifest(&self) -> &Manifest {
@@ -205,6 +224,11 @@ impl Backbone {
             None
         };
         Ok(BackboneOutput { features, logits })
+    }
+
+    /// The optimized tract plan (for profiling).
+    pub fn plan(&self) -> &Arc<TypedRunnableModel> {
+        &self.plan
     }
 
     /// Path of the ONNX file.
