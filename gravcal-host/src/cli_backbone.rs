@@ -160,9 +160,10 @@ pub struct BenchArgs {
     /// Also print tract's time per operator kind (batch 1, 1 thread).
     #[arg(long)]
     pub profile: bool,
-    /// Run the convolutions channel-last (tract's `conv_nhwc` rewrite).
+    /// Run the convolutions in the ONNX file's NCHW layout instead of tract's channel-last
+    /// `conv_nhwc` rewrite (the default), for comparison.
     #[arg(long)]
-    pub nhwc: bool,
+    pub nchw: bool,
     #[command(flatten)]
     pub backbone: BackboneArg,
 }
@@ -353,7 +354,7 @@ pub fn bench(args: BenchArgs) -> Result<(), CliError> {
     let path = resolve_backbone(&args.backbone)?;
     let manifest = Manifest::for_model(&path)?;
     let layout = RuntimeOptions {
-        nhwc: args.nhwc,
+        nhwc: !args.nchw,
         ..RuntimeOptions::default()
     };
     if args.profile {

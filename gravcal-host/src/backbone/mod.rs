@@ -1,6 +1,7 @@
 //! The visual backbone: ImageNet-pretrained EfficientNet-Lite0 weights from a PyTorch
 //! checkpoint, written as ONNX in Rust and run through tract, plus the fused
-//! undistort+resize+normalize preprocessing.
+//! undistort+resize+normalize preprocessing. Measurements and the choices behind them are in
+//! `gravcal-host/BACKBONE.md`.
 //!
 //! | module | what |
 //! |---|---|

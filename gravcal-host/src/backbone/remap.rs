@@ -297,11 +297,14 @@ impl RemapTable {
         let row = width * 3;
         let [sr, sg, sb] = self.scale;
         let [br, bg, bb] = self.bias;
-        for (i, tap) in self.taps.iter().enumerate() {
+        let outs = r_out.iter_mut().zip(g_out.iter_mut()).zip(b_out.iter_mut());
+        for (tap, ((r, g), b)) in self.taps.iter().zip(outs) {
             let o = tap.offset as usize;
             // The table only holds offsets with a full 2×2 neighbourhood inside the frame.
-            let top = &frame[o..o + 6];
-            let bot = &frame[o + row..o + row + 6];
+            let (Some(top), Some(bot)) = (frame.get(o..o + 6), frame.get(o + row..o + row + 6))
+            else {
+                continue;
+            };
             let [w0, w1, w2, w3] = tap.w;
             let px = |c: usize| {
                 w0 * f32::from(top[c])
@@ -309,9 +312,10 @@ impl RemapTable {
                     + w2 * f32::from(bot[c])
                     + w3 * f32::from(bot[c + 3])
             };
-            r_out[i] = px(0) * sr + br;
-            g_out[i] = px(1) * sg + bg;
-            b_out[i] = px(2) * sb + bb;
+            // Plain multiply-add: `mul_add` is a slow libm call without the FMA feature.
+            *r = px(0) * sr + br;
+            *g = px(1) * sg + bg;
+            *b = px(2) * sb + bb;
         }
         Ok(())
     }

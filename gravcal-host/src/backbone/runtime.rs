@@ -45,6 +45,7 @@ pub struct RuntimeOptions {
     /// Threads for tract's matrix products (1: no thread pool).
     pub threads: usize,
     /// Run convolutions channel-last: tract's `conv_nhwc` rewrite before optimization.
+    /// Default on: it makes tract's depthwise convolutions 2-3× faster (see BACKBONE.md).
     pub nhwc: bool,
 }
 
@@ -53,7 +54,7 @@ impl Default for RuntimeOptions {
         RuntimeOptions {
             batch: 1,
             threads: 1,
-            nhwc: false,
+            nhwc: true,
         }
     }
 }
