@@ -255,7 +255,10 @@ impl Assets {
     /// The ONNX backbone and its manifest, made from the checkpoint on first use.
     pub fn ensure_backbone(&self, progress: &mut dyn FnMut(&str)) -> Result<PathBuf, AssetError> {
         let onnx = self.onnx_path();
-        if onnx.exists() && Manifest::path_for(&onnx).exists() {
+        // A manifest from another gravcal version (different outputs or normalization) means
+        // the cached graph is stale: convert again from the checked weights.
+        let current = Manifest::for_model(&onnx).is_ok_and(|m| m == Manifest::lite0());
+        if onnx.exists() && current {
             return Ok(onnx);
         }
         let pth = self.ensure_weights(progress)?;
