@@ -144,3 +144,50 @@ fn grayscale_photo_is_a_clear_error() {
         Err(ImageInputError::Grayscale { .. })
     ));
 }
+
+#[test]
+fn block_outputs_are_exposed_for_the_trainer() {
+    use gravcal_host::backbone::onnx_writer::{OnnxWriteError, efficientnet_to_onnx, encode};
+    use tract_onnx::prelude::*;
+    let Some(net) = lite0() else { return };
+    let opts = ExportOptions {
+        input_hw: (64, 64),
+        logits: false,
+        block_outputs: vec![3, 15],
+        ..ExportOptions::default()
+    };
+    let bytes = encode(&efficientnet_to_onnx(&net, &opts).unwrap());
+    let model = tract_onnx::onnx()
+        .model_for_read(&mut &bytes[..])
+        .unwrap()
+        .with_input_fact(0, f32::fact([1, 3, 64, 64]).into())
+        .unwrap()
+        .into_optimized()
+        .unwrap();
+    let shapes: Vec<Vec<usize>> = (0..model.output_outlets().unwrap().len())
+        .map(|i| {
+            model
+                .output_fact(i)
+                .unwrap()
+                .shape
+                .as_concrete()
+                .unwrap()
+                .to_vec()
+        })
+        .collect();
+    assert_eq!(
+        shapes,
+        vec![vec![1, 1280], vec![1, 40, 8, 8], vec![1, 320, 2, 2]]
+    );
+    let bad = ExportOptions {
+        block_outputs: vec![16],
+        ..ExportOptions::default()
+    };
+    assert!(matches!(
+        efficientnet_to_onnx(&net, &bad),
+        Err(OnnxWriteError::NoSuchBlock {
+            index: 16,
+            count: 16
+        })
+    ));
+}
