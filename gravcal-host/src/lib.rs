@@ -12,6 +12,7 @@
 //! | [`recording`] | Stray Scanner and EuRoC / TUM-VI recordings, read and written |
 //! | [`labels`] | gravity labels in the camera frame (paper section 3.2) |
 //! | [`sequence_prior`] | the prior at frame times with the per-sequence IMU → camera fit (section 3.3) |
+//! | [`session_sim`] | simulated phone recording sessions with realistic prior errors (Table 1) |
 //! | [`cli_backbone`] | the `assets`, `backbone` and `bench` subcommands |
 //! | [`backbone`] | EfficientNet-Lite0 weights → ONNX → tract, camera models, the fused remap |
 
@@ -26,4 +27,5 @@ pub mod prior;
 pub mod prior_eval;
 pub mod recording;
 pub mod sequence_prior;
+pub mod session_sim;
 pub mod stats;
