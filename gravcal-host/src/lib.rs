@@ -15,6 +15,8 @@
 //! | [`session_sim`] | simulated phone recording sessions with realistic prior errors (Table 1) |
 //! | [`cli_backbone`] | the `assets`, `backbone` and `bench` subcommands |
 //! | [`backbone`] | EfficientNet-Lite0 weights → ONNX → tract, camera models, the fused remap |
+//! | [`panorama`] | equirectangular panoramas (HDR, sRGB photos) sampled in linear light |
+//! | [`render`] | camera frames rendered from a panorama: lens, antialiasing, blur, exposure, noise, JPEG |
 
 pub mod atomic;
 pub mod backbone;
@@ -23,9 +25,11 @@ pub mod firmware_assets;
 pub mod heads_blob;
 pub mod imu_csv;
 pub mod labels;
+pub mod panorama;
 pub mod prior;
 pub mod prior_eval;
 pub mod recording;
+pub mod render;
 pub mod sequence_prior;
 pub mod session_sim;
 pub mod stats;
