@@ -203,6 +203,29 @@ fn procrustes_recovers_the_session_rotation() {
     }
 }
 
+/// Multiplies the accelerometer columns (`a_x, a_y, a_z`) of a Stray `imu.csv` by `factor`.
+fn scale_accel_columns(path: &Path, factor: f64) {
+    let text = std::fs::read_to_string(path).unwrap();
+    let lines: Vec<String> = text
+        .lines()
+        .enumerate()
+        .map(|(i, l)| {
+            if i == 0 {
+                return l.to_string();
+            }
+            let mut f: Vec<f64> = l.split(", ").map(|x| x.parse().unwrap()).collect();
+            for v in &mut f[1..4] {
+                *v *= factor;
+            }
+            f.iter()
+                .map(|v| v.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        })
+        .collect();
+    std::fs::write(path, lines.join("\n")).unwrap();
+}
+
 fn expect_err(dir: &Path, what: &str, check: impl Fn(&RecordingError) -> bool) {
     match read_recording(dir, PoseFrame::Arkit) {
         Err(e) => assert!(check(&e), "{what}: unexpected error {e}"),
@@ -269,25 +292,7 @@ fn broken_recordings_are_rejected_with_the_reason() {
     });
 
     let d = copy("units");
-    let imu = std::fs::read_to_string(d.join("imu.csv")).unwrap();
-    let scaled: Vec<String> = imu
-        .lines()
-        .enumerate()
-        .map(|(i, l)| {
-            if i == 0 {
-                return l.to_string();
-            }
-            let mut f: Vec<f64> = l.split(", ").map(|x| x.parse().unwrap()).collect();
-            for v in &mut f[1..4] {
-                *v *= 0.3; // neither g nor m/s²
-            }
-            f.iter()
-                .map(|v| v.to_string())
-                .collect::<Vec<_>>()
-                .join(", ")
-        })
-        .collect();
-    std::fs::write(d.join("imu.csv"), scaled.join("\n")).unwrap();
+    scale_accel_columns(&d.join("imu.csv"), 0.3); // neither g nor m/s²
     expect_err(
         &d,
         "accelerometer unit",
@@ -316,25 +321,7 @@ fn accelerometer_in_g_with_ios_sign_reads_like_specific_force() {
     let dir = tmp.path().join("ios");
     session.write_stray(&dir, PoseFrame::Arkit);
     // Rewrite imu.csv as CoreMotion reports it: g units, opposite sign.
-    let imu = std::fs::read_to_string(dir.join("imu.csv")).unwrap();
-    let ios: Vec<String> = imu
-        .lines()
-        .enumerate()
-        .map(|(i, l)| {
-            if i == 0 {
-                return l.to_string();
-            }
-            let mut f: Vec<f64> = l.split(", ").map(|x| x.parse().unwrap()).collect();
-            for v in &mut f[1..4] {
-                *v /= -9.80665;
-            }
-            f.iter()
-                .map(|v| v.to_string())
-                .collect::<Vec<_>>()
-                .join(", ")
-        })
-        .collect();
-    std::fs::write(dir.join("imu.csv"), ios.join("\n")).unwrap();
+    scale_accel_columns(&dir.join("imu.csv"), -1.0 / 9.80665);
     let opts = StrayOptions {
         pose_frame: PoseFrame::Arkit,
         accel_sign: AccelSign::Acceleration,
