@@ -146,15 +146,7 @@ fn acceleration_rejection_lowers_p95_under_linear_bursts() {
 
 #[test]
 fn every_profile_stays_bounded_and_finite() {
-    for name in [
-        "static",
-        "handheld",
-        "walking",
-        "mav-hover",
-        "mav-cruise",
-        "fpv",
-        "mixed",
-    ] {
+    for name in Profile::NAMES {
         let profile = Profile::from_name(name).unwrap();
         let config = SimConfig::new(profile, SensorModel::phone())
             .with_rate_hz(200.0)
