@@ -36,18 +36,25 @@ use nalgebra::{Quaternion, Unit, UnitQuaternion, Vector3};
 use crate::geometry::{UnitVec3, Vec3};
 use crate::math::sqrtf;
 
-/// `x` limited to `[lo, hi]` with plain comparisons: `f32::clamp`/`min`/`max` become `fminf`/
-/// `fmaxf` library calls on the Cortex-M4F (its FPU has no min/max instruction). Inputs here
-/// are validated finite, so the NaN semantics of `f32::clamp` are not needed; the result is
-/// bit-identical.
+/// `x` limited to `[lo, hi]`. On 32-bit Arm (the Cortex-M4F's FPU has no min/max instruction,
+/// so `f32::clamp` becomes `fminf`/`fmaxf` library calls) with plain comparisons; elsewhere with
+/// `f32::clamp`, which compiled to fewer instructions on x86-64 (valgrind: 276 against 296 per
+/// update). Inputs here are validated finite, so both give the same bits.
 #[inline(always)]
 fn clamp(x: f32, lo: f32, hi: f32) -> f32 {
-    if x < lo {
-        lo
-    } else if x > hi {
-        hi
-    } else {
-        x
+    #[cfg(target_arch = "arm")]
+    {
+        if x < lo {
+            lo
+        } else if x > hi {
+            hi
+        } else {
+            x
+        }
+    }
+    #[cfg(not(target_arch = "arm"))]
+    {
+        x.clamp(lo, hi)
     }
 }
 
