@@ -17,10 +17,12 @@
 //! | [`backbone`] | EfficientNet-Lite0 weights → ONNX → tract, camera models, the fused remap |
 //! | [`panorama`] | equirectangular panoramas (HDR, sRGB photos) sampled in linear light |
 //! | [`render`] | camera frames rendered from a panorama: lens, antialiasing, blur, exposure, noise, JPEG |
+//! | [`dataset`] | datasets: frames, labels, priors and cached features; split by session |
 
 pub mod atomic;
 pub mod backbone;
 pub mod cli_backbone;
+pub mod dataset;
 pub mod firmware_assets;
 pub mod heads_blob;
 pub mod imu_csv;
