@@ -17,6 +17,10 @@
 //! | [`backbone`] | EfficientNet-Lite0 weights → ONNX → tract, camera models, the fused remap |
 //! | [`panorama`] | equirectangular panoramas (HDR, sRGB photos) sampled in linear light |
 //! | [`render`] | camera frames rendered from a panorama: lens, antialiasing, blur, exposure, noise, JPEG |
+//! | [`recording_sim`] | simulated Stray / EuRoC recordings rendered from real panoramas |
+//! | [`model`] | a trained model folder: heads in f32 and int8 behind the backbone |
+//! | [`predict`] | image + prior → corrected gravity (remap, backbone, heads, fusion) |
+//! | [`overlay`] | gravity arrows on a frame (prior, output, truth) |
 //! | [`dataset`] | datasets: frames, labels, priors and cached features; split by session |
 
 pub mod atomic;
@@ -27,10 +31,14 @@ pub mod firmware_assets;
 pub mod heads_blob;
 pub mod imu_csv;
 pub mod labels;
+pub mod model;
+pub mod overlay;
 pub mod panorama;
+pub mod predict;
 pub mod prior;
 pub mod prior_eval;
 pub mod recording;
+pub mod recording_sim;
 pub mod render;
 pub mod sequence_prior;
 pub mod session_sim;

@@ -22,6 +22,13 @@ enum Command {
     TunePrior(cli::prior::TuneArgs),
     /// Write a simulated IMU stream (with its truth) as CSV.
     SimulateImu(cli::simulate::SimulateImuArgs),
+    /// Simulate recordings with images from real panoramas (Stray Scanner or EuRoC layout).
+    Simulate(cli::simulate::SimulateArgs),
+    /// Corrected gravity and confidence for an image and its IMU prior.
+    Predict(cli::predict::PredictArgs),
+    /// Datasets: recordings → labels, priors and cached backbone features.
+    #[command(subcommand)]
+    Dataset(cli::dataset::DatasetCommand),
     /// Downloaded assets (backbone weights) in the cache ($GRAVCAL_HOME).
     #[command(subcommand)]
     Assets(cli_backbone::AssetsCommand),
@@ -39,6 +46,9 @@ fn main() -> std::process::ExitCode {
         Command::Prior(a) => cli::prior::run(&a),
         Command::TunePrior(a) => cli::prior::tune(&a),
         Command::SimulateImu(a) => cli::simulate::run(&a),
+        Command::Simulate(a) => cli::simulate::run_simulate(&a),
+        Command::Dataset(c) => cli::dataset::run(&c),
+        Command::Predict(a) => cli::predict::run(&a),
         // The backbone commands print their error chain themselves and exit non-zero.
         Command::Assets(c) => {
             cli_backbone::exit_on_error(cli_backbone::assets(c));

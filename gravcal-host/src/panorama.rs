@@ -25,7 +25,9 @@ pub enum PanoramaError {
         message: String,
     },
     /// Not 2:1, or too small.
-    #[error("{path}: {width}×{height} is not a 2:1 equirectangular panorama of at least 64×32")]
+    #[error(
+        "{path}: {width}×{height} is not a 2:1 (±3 %) equirectangular panorama of at least 64×32"
+    )]
     Shape {
         /// The file.
         path: PathBuf,
@@ -115,7 +117,8 @@ impl Panorama {
                 message: e.to_string(),
             })?;
         let (w, h) = (img.width(), img.height());
-        if w != 2 * h || h < 32 {
+        // 2:1 within 3 % (some 360° photos are a row or a few short of it).
+        if (w as f64 / h.max(1) as f64 - 2.0).abs() > 0.06 || h < 32 {
             return Err(PanoramaError::Shape {
                 path: path.to_path_buf(),
                 width: w,

@@ -5,7 +5,7 @@ mod common;
 
 use gravcal_host::backbone::camera::Camera;
 use gravcal_host::backbone::efficientnet::EfficientNetLite;
-use gravcal_host::backbone::image_input::{ImageInputError, load_rgb8};
+use gravcal_host::backbone::image_input::load_rgb8;
 use gravcal_host::backbone::manifest::Manifest;
 use gravcal_host::backbone::onnx_writer::{ExportOptions, write_efficientnet_onnx};
 use gravcal_host::backbone::remap::{Normalization, RemapTable, TargetSpec};
@@ -135,14 +135,13 @@ fn classifies_real_photos() {
 }
 
 #[test]
-fn grayscale_photo_is_a_clear_error() {
+fn grayscale_photo_is_replicated_to_rgb() {
     let Some(path) = common::test_image("camera.png") else {
         return;
     };
-    assert!(matches!(
-        load_rgb8(&path),
-        Err(ImageInputError::Grayscale { .. })
-    ));
+    let f = load_rgb8(&path).unwrap();
+    assert!(f.data.chunks_exact(3).all(|p| p[0] == p[1] && p[1] == p[2]));
+    assert!(f.data.chunks_exact(3).any(|p| p[0] != f.data[0]));
 }
 
 #[test]

@@ -275,8 +275,13 @@ fn unusable_image_files_are_errors() {
     image::GrayImage::from_pixel(8, 8, image::Luma([3]))
         .save(&gray)
         .unwrap();
+    assert_eq!(load_rgb8(&gray).unwrap().data, vec![3u8; 8 * 8 * 3]);
+    let gray16 = dir.path().join("gray16.png");
+    image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_pixel(8, 8, image::Luma([3]))
+        .save(&gray16)
+        .unwrap();
     assert!(matches!(
-        load_rgb8(&gray),
+        load_rgb8(&gray16),
         Err(ImageInputError::Grayscale { .. })
     ));
     let deep = dir.path().join("deep.png");

@@ -1,4 +1,8 @@
 //! Decoding frames (PNG, JPEG) into RGB8 with clear errors for what the backbone cannot use.
+//!
+//! 8-bit grayscale frames (EuRoC's and TUM-VI's monochrome cameras) are accepted and replicated
+//! into the three channels, the usual way to feed a monochrome image to an ImageNet network;
+//! 16-bit and float images are refused.
 
 use std::path::{Path, PathBuf};
 
@@ -23,9 +27,7 @@ pub enum ImageInputError {
     },
     #[error("cannot decode image {path} (unreadable or truncated): {message}")]
     Decode { path: PathBuf, message: String },
-    #[error(
-        "image {path} is {color:?}; the backbone needs 8-bit colour (RGB or RGBA), not grayscale"
-    )]
+    #[error("image {path} is {color:?}; only 8-bit grayscale is supported, not 16-bit")]
     Grayscale { path: PathBuf, color: ColorType },
     #[error(
         "image {path} is {color:?}; only 8 bits per channel are supported, not 16-bit or float"
@@ -41,7 +43,7 @@ pub enum ImageInputError {
     },
 }
 
-/// Loads an 8-bit RGB or RGBA image (alpha dropped) from a file.
+/// Loads an 8-bit RGB, RGBA (alpha dropped) or grayscale (replicated) image from a file.
 pub fn load_rgb8(path: &Path) -> Result<RgbFrame, ImageInputError> {
     let reader = ImageReader::open(path)
         .map_err(|source| ImageInputError::Io {
@@ -65,8 +67,8 @@ fn from_dynamic(img: DynamicImage, path: &Path) -> Result<RgbFrame, ImageInputEr
     let p = path.to_path_buf();
     let rgb = match color {
         ColorType::Rgb8 => img.into_rgb8(),
-        ColorType::Rgba8 => img.to_rgb8(),
-        ColorType::L8 | ColorType::La8 | ColorType::L16 | ColorType::La16 => {
+        ColorType::Rgba8 | ColorType::L8 | ColorType::La8 => img.to_rgb8(),
+        ColorType::L16 | ColorType::La16 => {
             return Err(ImageInputError::Grayscale { path: p, color });
         }
         ColorType::Rgb16 | ColorType::Rgba16 | ColorType::Rgb32F | ColorType::Rgba32F => {

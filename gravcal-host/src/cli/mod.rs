@@ -1,4 +1,6 @@
 //! The subcommands of the `gravcal` binary, one file each.
+pub mod dataset;
 pub mod demo;
+pub mod predict;
 pub mod prior;
 pub mod simulate;

@@ -109,3 +109,122 @@ pub fn run(args: &SimulateImuArgs) -> Result<(), String> {
     );
     Ok(())
 }
+
+/// `gravcal simulate`: recordings with images from real panoramas.
+#[derive(Args, Debug)]
+pub struct SimulateArgs {
+    /// Folder of equirectangular panoramas (.hdr, .exr, .jpg, .png); may be repeated.
+    #[arg(long = "panoramas", required = true)]
+    pub panoramas: Vec<PathBuf>,
+    /// Output folder (one sub-folder per recording).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Number of recordings.
+    #[arg(long, default_value_t = 10)]
+    pub sessions: usize,
+    /// Images per recording (evenly spaced over the session).
+    #[arg(long, default_value_t = 100)]
+    pub frames: usize,
+    /// Seed of every random process.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Motion and logging model: handheld, walking, mav, fpv, mixed.
+    #[arg(long, default_value = "mixed")]
+    pub profile: String,
+    /// Output layout.
+    #[arg(long, value_enum, default_value = "stray")]
+    pub format: FormatArg,
+    /// Image width, px.
+    #[arg(long, default_value_t = 640)]
+    pub width: usize,
+    /// Image height, px.
+    #[arg(long, default_value_t = 480)]
+    pub height: usize,
+    /// Camera frame rate of the session, Hz (default: the profile's).
+    #[arg(long)]
+    pub fps: Option<f64>,
+    /// IMU rate, Hz (default: the profile's).
+    #[arg(long = "imu-rate")]
+    pub imu_rate: Option<f64>,
+    /// Session length, s (default: 150 for phone profiles, 60 for drones).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Sub-pixel rays per axis (antialiasing).
+    #[arg(long, default_value_t = 2)]
+    pub supersample: u32,
+}
+
+/// Recording layouts.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum FormatArg {
+    /// Stray Scanner export (rgb/ JPEG frames, odometry.csv, imu.csv, camera_matrix.csv).
+    Stray,
+    /// EuRoC / ASL folder (mav0/cam0 PNGs, imu0, state_groundtruth_estimate0).
+    Euroc,
+}
+
+pub fn run_simulate(args: &SimulateArgs) -> Result<(), String> {
+    use gravcal_host::panorama::list_panoramas;
+    use gravcal_host::recording::Format;
+    use gravcal_host::recording_sim::{RecordingSpec, simulate_recordings};
+
+    let mut panos = Vec::new();
+    for dir in &args.panoramas {
+        let found = list_panoramas(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        if found.is_empty() {
+            return Err(format!(
+                "{}: no panoramas (.hdr, .jpg, .png) found",
+                dir.display()
+            ));
+        }
+        panos.extend(found);
+    }
+    let spec = RecordingSpec {
+        preset: args.profile.parse()?,
+        format: match args.format {
+            FormatArg::Stray => Format::Stray,
+            FormatArg::Euroc => Format::Euroc,
+        },
+        width: args.width,
+        height: args.height,
+        frames: args.frames,
+        fps: args.fps,
+        imu_rate_hz: args.imu_rate,
+        duration_s: args.duration,
+        supersample: args.supersample,
+    };
+    let bar = indicatif::ProgressBar::new(args.sessions as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} sessions {elapsed} {msg}")
+            .map_err(|e| e.to_string())?,
+    );
+    let start = std::time::Instant::now();
+    let outcomes = simulate_recordings(&panos, &args.out, args.sessions, args.seed, &spec, &|o| {
+        bar.set_message(o.name.clone());
+        bar.inc(1);
+    })
+    .map_err(|e| e.to_string())?;
+    bar.finish_and_clear();
+    let secs = start.elapsed().as_secs_f64();
+    let (mut written, mut skipped, mut failed) = (0, 0, 0);
+    for o in &outcomes {
+        match &o.result {
+            Ok(Some(_)) => written += 1,
+            Ok(None) => skipped += 1,
+            Err(e) => {
+                failed += 1;
+                eprintln!("{}: failed: {e}", o.name);
+            }
+        }
+    }
+    let frames = written * args.frames;
+    eprintln!(
+        "simulate: {written} recordings written ({frames} frames, {:.1} frames/s), {skipped} already there, {failed} failed, in {}",
+        frames as f64 / secs.max(1e-9),
+        args.out.display()
+    );
+    if failed > 0 {
+        return Err(format!("{failed} of {} recordings failed", outcomes.len()));
+    }
+    Ok(())
+}

@@ -1,0 +1,160 @@
+//! A trained GravCal model on the host: the heads of a `MODEL_DIR` (as `gravcal-train`
+//! writes it) evaluated by the no_std core, in f32 or int8, behind the backbone.
+//!
+//! `MODEL_DIR` holds `manifest.json`, `heads_f32.gchd` and `heads_int8.gchd` (GCHD blobs, see
+//! `gravcal_nostd::blob`), and `weights.safetensors` (the trainer's float weights, not needed
+//! for inference). The shipped default is `models/default` in the repository.
+use std::path::{Path, PathBuf};
+
+use gravcal_nostd::blob::{HeadsBlob, MAX_FEATURES, MAX_HIDDEN};
+use gravcal_nostd::fusion::{Fused, FusionError, estimate};
+use gravcal_nostd::heads::{Features, Scratch};
+use gravcal_nostd::nalgebra::{Unit, Vector3};
+
+/// File name of the f32 heads blob.
+pub const HEADS_F32: &str = "heads_f32.gchd";
+/// File name of the int8 heads blob.
+pub const HEADS_INT8: &str = "heads_int8.gchd";
+/// File name of the manifest.
+pub const MANIFEST: &str = "manifest.json";
+
+/// The default model folder of the repository (`models/default`), found next to the workspace
+/// at build time, or `$GRAVCAL_MODEL`.
+pub fn default_model_dir() -> PathBuf {
+    if let Some(p) = std::env::var_os("GRAVCAL_MODEL") {
+        return PathBuf::from(p);
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/default")
+}
+
+/// Why a model could not be loaded or run.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    /// A file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// A file is not valid.
+    #[error("{path}: {message}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// What was wrong.
+        message: String,
+    },
+    /// The heads refused the inputs.
+    #[error("heads: {0}")]
+    Heads(#[from] FusionError),
+    /// The prior is not a usable direction.
+    #[error("the prior {0:?} is not a finite, non-zero vector")]
+    Prior([f64; 3]),
+}
+
+/// A loaded model.
+#[derive(Clone, Debug)]
+pub struct Model {
+    /// The folder.
+    pub dir: PathBuf,
+    /// `manifest.json`.
+    pub manifest: serde_json::Value,
+    f32_blob: Vec<u8>,
+    int8_blob: Vec<u8>,
+    features: usize,
+}
+
+fn read(path: &Path) -> Result<Vec<u8>, ModelError> {
+    std::fs::read(path).map_err(|source| ModelError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+impl Model {
+    /// Loads and validates `dir` (both blobs parse, agree on dimensions, manifest is JSON).
+    pub fn load(dir: &Path) -> Result<Self, ModelError> {
+        let mpath = dir.join(MANIFEST);
+        let manifest: serde_json::Value =
+            serde_json::from_slice(&read(&mpath)?).map_err(|e| ModelError::Invalid {
+                path: mpath.clone(),
+                message: e.to_string(),
+            })?;
+        let f32_blob = read(&dir.join(HEADS_F32))?;
+        let int8_blob = read(&dir.join(HEADS_INT8))?;
+        let parse = |bytes: &[u8], name: &str| {
+            HeadsBlob::parse(bytes)
+                .map(|b| b.dims())
+                .map_err(|e| ModelError::Invalid {
+                    path: dir.join(name),
+                    message: format!("{e}"),
+                })
+        };
+        let d32 = parse(&f32_blob, HEADS_F32)?;
+        let d8 = parse(&int8_blob, HEADS_INT8)?;
+        if d32 != d8 {
+            return Err(ModelError::Invalid {
+                path: dir.join(HEADS_INT8),
+                message: format!("dimensions {d8:?} differ from the f32 blob's {d32:?}"),
+            });
+        }
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            manifest,
+            f32_blob,
+            int8_blob,
+            features: d32.features,
+        })
+    }
+
+    /// Feature dimension `C` the heads take.
+    pub fn feature_dim(&self) -> usize {
+        self.features
+    }
+
+    /// The backbone sha256 the model was trained with, if the manifest says.
+    pub fn backbone_sha256(&self) -> Option<&str> {
+        self.manifest
+            .pointer("/backbone/sha256")
+            .or_else(|| self.manifest.get("backbone_sha256"))
+            .and_then(|v| v.as_str())
+    }
+
+    /// The blob of a precision.
+    pub fn blob(&self, int8: bool) -> Result<HeadsBlob<'_>, ModelError> {
+        let (bytes, name) = if int8 {
+            (&self.int8_blob, HEADS_INT8)
+        } else {
+            (&self.f32_blob, HEADS_F32)
+        };
+        // Validated in `load`; parsing again is a cheap pass over bytes we own.
+        HeadsBlob::parse(bytes).map_err(|e| ModelError::Invalid {
+            path: self.dir.join(name),
+            message: format!("{e}"),
+        })
+    }
+
+    /// Heads and fusion on a prior (output camera frame) and backbone features.
+    pub fn estimate(
+        &self,
+        g_prior: [f64; 3],
+        features: &[f32],
+        int8: bool,
+    ) -> Result<Fused, ModelError> {
+        let v = Vector3::new(g_prior[0] as f32, g_prior[1] as f32, g_prior[2] as f32);
+        let n = v.norm();
+        if !(n.is_finite() && n > 1e-6) {
+            return Err(ModelError::Prior(g_prior));
+        }
+        let g = Unit::new_unchecked(v / n);
+        let mut scratch = Box::new(Scratch::<MAX_FEATURES, MAX_HIDDEN>::new());
+        Ok(estimate(
+            &self.blob(int8)?,
+            &g,
+            Features::F32(features),
+            &mut scratch,
+        )?)
+    }
+}
