@@ -17,6 +17,7 @@
 //! | [`backbone`] | EfficientNet-Lite0 weights → ONNX → tract, camera models, the fused remap |
 //! | [`panorama`] | equirectangular panoramas (HDR, sRGB photos) sampled in linear light |
 //! | [`render`] | camera frames rendered from a panorama: lens, antialiasing, blur, exposure, noise, JPEG |
+//! | [`vp_estimator`] | the "VP estimator" baseline: LSD segments, RANSAC vertical vanishing point |
 
 pub mod atomic;
 pub mod backbone;
@@ -33,3 +34,4 @@ pub mod render;
 pub mod sequence_prior;
 pub mod session_sim;
 pub mod stats;
+pub mod vp_estimator;
