@@ -9,6 +9,7 @@
 //! | [`prior`] | the Mahony gravity prior over a stream, and its output file |
 //! | [`prior_eval`] | scoring the prior against simulated, motion-capture or phone references |
 //! | [`stats`] | mean / median / P90 / P95 of angular errors |
+//! | [`eval_metrics`] | per-frame predictions of every method, scored as in the paper's section 5 |
 //! | [`recording`] | Stray Scanner and EuRoC / TUM-VI recordings, read and written |
 //! | [`labels`] | gravity labels in the camera frame (paper section 3.2) |
 //! | [`sequence_prior`] | the prior at frame times with the per-sequence IMU → camera fit (section 3.3) |
@@ -22,6 +23,7 @@
 pub mod atomic;
 pub mod backbone;
 pub mod cli_backbone;
+pub mod eval_metrics;
 pub mod firmware_assets;
 pub mod heads_blob;
 pub mod imu_csv;
