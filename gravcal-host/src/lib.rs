@@ -10,6 +10,8 @@
 //! | [`prior_eval`] | scoring the prior against simulated, motion-capture or phone references |
 //! | [`stats`] | mean / median / P90 / P95 of angular errors |
 //! | [`eval_metrics`] | per-frame predictions of every method, scored as in the paper's section 5 |
+//! | [`report`] | the evaluation report directory: metrics.json, predictions.csv, report.md, figures |
+//! | [`figures`] | PNG figures of an evaluation, with a built-in bitmap font |
 //! | [`recording`] | Stray Scanner and EuRoC / TUM-VI recordings, read and written |
 //! | [`labels`] | gravity labels in the camera frame (paper section 3.2) |
 //! | [`sequence_prior`] | the prior at frame times with the per-sequence IMU → camera fit (section 3.3) |
@@ -24,6 +26,7 @@ pub mod atomic;
 pub mod backbone;
 pub mod cli_backbone;
 pub mod eval_metrics;
+pub mod figures;
 pub mod firmware_assets;
 pub mod heads_blob;
 pub mod imu_csv;
@@ -33,6 +36,7 @@ pub mod prior;
 pub mod prior_eval;
 pub mod recording;
 pub mod render;
+pub mod report;
 pub mod sequence_prior;
 pub mod session_sim;
 pub mod stats;
