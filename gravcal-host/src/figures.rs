@@ -144,12 +144,18 @@ fn ticks(max: f64) -> Vec<f64> {
         .collect()
 }
 
-fn tick_label(v: f64) -> String {
-    if v.fract().abs() < 1e-9 {
-        format!("{v:.0}")
+/// A tick value with as many decimals as the tick step needs (all ticks of an axis alike).
+fn tick_label(v: f64, ticks: &[f64]) -> String {
+    let step = ticks.get(1).map_or(1.0, |t| t - ticks[0]);
+    let decimals = if step >= 1.0 {
+        0
     } else {
-        format!("{v:.2}")
-    }
+        // 0.2 → 1, 0.25 → 2, 0.05 → 2.
+        (1..=6)
+            .find(|&d| ((step * 10f64.powi(d)).round() - step * 10f64.powi(d)).abs() < 1e-6)
+            .unwrap_or(6) as usize
+    };
+    format!("{v:.decimals$}")
 }
 
 /// Grouped bars: mean error (degrees) of every method with answers, per 30° tilt bin.
@@ -181,7 +187,8 @@ pub fn tilt_bin_chart(metrics: &Metrics) -> Result<image::RgbImage, FigureError>
             .build_cartesian_2d(0f64..6f64, 0f64..ymax)
             .map_err(draw_err)?;
         let grid = RGBColor(225, 225, 225);
-        for t in ticks(ymax / 1.1) {
+        let yt = ticks(ymax / 1.1);
+        for &t in &yt {
             chart
                 .draw_series(std::iter::once(PathElement::new(
                     vec![(0.0, t), (6.0, t)],
@@ -189,7 +196,7 @@ pub fn tilt_bin_chart(metrics: &Metrics) -> Result<image::RgbImage, FigureError>
                 )))
                 .map_err(draw_err)?;
             let (px, py) = chart.backend_coord(&(0.0, t));
-            labels.push(Label::right(px - 6, py - 4, tick_label(t), 1));
+            labels.push(Label::right(px - 6, py - 4, tick_label(t, &yt), 1));
         }
         let k = methods.len().max(1) as f64;
         let bar = 0.8 / k;
@@ -263,7 +270,8 @@ pub fn tau_vs_prior_error_chart(
             .build_cartesian_2d(0f64..xmax, 0f64..1.05f64)
             .map_err(draw_err)?;
         let grid = RGBColor(225, 225, 225);
-        for t in ticks(1.0) {
+        let yt = ticks(1.0);
+        for &t in &yt {
             chart
                 .draw_series(std::iter::once(PathElement::new(
                     vec![(0.0, t), (xmax, t)],
@@ -271,21 +279,18 @@ pub fn tau_vs_prior_error_chart(
                 )))
                 .map_err(draw_err)?;
             let (px, py) = chart.backend_coord(&(0.0, t));
-            labels.push(Label::right(px - 6, py - 4, tick_label(t), 1));
+            labels.push(Label::right(px - 6, py - 4, tick_label(t, &yt), 1));
         }
-        for t in ticks(xmax) {
+        let xt = ticks(xmax);
+        for &t in &xt {
             let (px, py) = chart.backend_coord(&(t, 0.0));
-            labels.push(Label::centred(px, py + 8, tick_label(t), 1));
+            labels.push(Label::centred(px, py + 8, tick_label(t, &xt), 1));
         }
         chart
             .draw_series(std::iter::once(PathElement::new(
                 vec![(0.0, 1.05), (0.0, 0.0), (xmax, 0.0)],
                 BLACK.stroke_width(1),
             )))
-            .map_err(draw_err)?;
-        let dot = RGBColor(0, 114, 178).mix(0.5);
-        chart
-            .draw_series(pts.iter().map(|&p| Circle::new(p, 2, dot.filled())))
             .map_err(draw_err)?;
         // Mean τ per prior-error bin, at the bin's centre (the open last bin: halfway to xmax).
         let means: Vec<(f64, f64)> = metrics
@@ -306,6 +311,11 @@ pub fn tau_vs_prior_error_chart(
             .map_err(draw_err)?;
         chart
             .draw_series(means.iter().map(|&p| Circle::new(p, 4, red.filled())))
+            .map_err(draw_err)?;
+        // Frames on top of the line.
+        let dot = RGBColor(0, 114, 178).mix(0.6);
+        chart
+            .draw_series(pts.iter().map(|&p| Circle::new(p, 3, dot.filled())))
             .map_err(draw_err)?;
         if pts.is_empty() {
             let (px, py) = chart.backend_coord(&(xmax / 2.0, 0.5));
@@ -342,6 +352,10 @@ mod tests {
         let t = ticks(1.0);
         assert_eq!(t.len(), 6);
         assert!((t[3] - 0.6).abs() < 1e-12 && (t[5] - 1.0).abs() < 1e-12);
+        assert_eq!(tick_label(t[3], &t), "0.6");
+        assert_eq!(tick_label(1.0, &t), "1.0");
+        assert_eq!(tick_label(20.0, &[0.0, 10.0]), "20");
+        assert_eq!(tick_label(0.5, &[0.0, 0.25]), "0.50");
         assert_eq!(ticks(47.0), [0.0, 10.0, 20.0, 30.0, 40.0]);
     }
 }

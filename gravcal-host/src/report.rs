@@ -300,6 +300,10 @@ mod tests {
         };
         let m = write_report(&out, &tiny_set(), Some(latency)).unwrap();
         assert_eq!(m.frames, 5);
+        // To look at the figures: GRAVCAL_KEEP_REPORT=/some/dir cargo test report_round_trips
+        if let Some(keep) = std::env::var_os("GRAVCAL_KEEP_REPORT") {
+            write_report(Path::new(&keep), &tiny_set(), Some(latency)).unwrap();
+        }
 
         let json: serde_json::Value =
             serde_json::from_slice(&std::fs::read(out.join(METRICS_JSON)).unwrap()).unwrap();
