@@ -9,6 +9,9 @@
 //! | [`prior`] | the Mahony gravity prior over a stream, and its output file |
 //! | [`prior_eval`] | scoring the prior against simulated, motion-capture or phone references |
 //! | [`stats`] | mean / median / P90 / P95 of angular errors |
+//! | [`eval_metrics`] | per-frame predictions of every method, scored as in the paper's section 5 |
+//! | [`report`] | the evaluation report directory: metrics.json, predictions.csv, report.md, figures |
+//! | [`figures`] | PNG figures of an evaluation, with a built-in bitmap font |
 //! | [`recording`] | Stray Scanner and EuRoC / TUM-VI recordings, read and written |
 //! | [`labels`] | gravity labels in the camera frame (paper section 3.2) |
 //! | [`sequence_prior`] | the prior at frame times with the per-sequence IMU → camera fit (section 3.3) |
@@ -22,11 +25,14 @@
 //! | [`predict`] | image + prior → corrected gravity (remap, backbone, heads, fusion) |
 //! | [`overlay`] | gravity arrows on a frame (prior, output, truth) |
 //! | [`dataset`] | datasets: frames, labels, priors and cached features; split by session |
+//! | [`vp_estimator`] | the "VP estimator" baseline: LSD segments, RANSAC vertical vanishing point |
 
 pub mod atomic;
 pub mod backbone;
 pub mod cli_backbone;
 pub mod dataset;
+pub mod eval_metrics;
+pub mod figures;
 pub mod firmware_assets;
 pub mod heads_blob;
 pub mod imu_csv;
@@ -40,6 +46,8 @@ pub mod prior_eval;
 pub mod recording;
 pub mod recording_sim;
 pub mod render;
+pub mod report;
 pub mod sequence_prior;
 pub mod session_sim;
 pub mod stats;
+pub mod vp_estimator;
