@@ -10,6 +10,7 @@
 //! | [`prior_eval`] | scoring the prior against simulated, motion-capture or phone references |
 //! | [`stats`] | mean / median / P90 / P95 of angular errors |
 //! | [`eval_metrics`] | per-frame predictions of every method, scored as in the paper's section 5 |
+//! | [`evaluate`] | `gravcal eval`: every Table 1 method on a dataset split |
 //! | [`report`] | the evaluation report directory: metrics.json, predictions.csv, report.md, figures |
 //! | [`figures`] | PNG figures of an evaluation, with a built-in bitmap font |
 //! | [`recording`] | Stray Scanner and EuRoC / TUM-VI recordings, read and written |
@@ -32,6 +33,7 @@ pub mod backbone;
 pub mod cli_backbone;
 pub mod dataset;
 pub mod eval_metrics;
+pub mod evaluate;
 pub mod figures;
 pub mod firmware_assets;
 pub mod heads_blob;

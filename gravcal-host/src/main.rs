@@ -26,6 +26,8 @@ enum Command {
     Simulate(cli::simulate::SimulateArgs),
     /// Corrected gravity and confidence for an image and its IMU prior.
     Predict(cli::predict::PredictArgs),
+    /// Table 1, tilt bins and gate diagnostics of a model on a dataset split.
+    Eval(cli::eval::EvalArgs),
     /// Datasets: recordings → labels, priors and cached backbone features.
     #[command(subcommand)]
     Dataset(cli::dataset::DatasetCommand),
@@ -49,6 +51,7 @@ fn main() -> std::process::ExitCode {
         Command::Simulate(a) => cli::simulate::run_simulate(&a),
         Command::Dataset(c) => cli::dataset::run(&c),
         Command::Predict(a) => cli::predict::run(&a),
+        Command::Eval(a) => cli::eval::run(&a),
         // The backbone commands print their error chain themselves and exit non-zero.
         Command::Assets(c) => {
             cli_backbone::exit_on_error(cli_backbone::assets(c));

@@ -10,7 +10,8 @@
 use std::path::Path;
 
 /// Lens distortion.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(tag = "model", rename_all = "kebab-case")]
 pub enum Distortion {
     /// A perfect pinhole.
     None,
@@ -28,7 +29,7 @@ pub enum Distortion {
 }
 
 /// A camera: image size, pinhole intrinsics and distortion.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Camera {
     pub width: usize,
     pub height: usize,

@@ -129,7 +129,7 @@ pub fn process_recording(
     rec: &Recording,
     backbone: &Backbone,
     mahony: MahonySettings,
-) -> Result<(Vec<FrameRow>, Vec<f32>), String> {
+) -> Result<(Vec<FrameRow>, Vec<f32>, Camera), String> {
     let prior = sequence_prior(rec, mahony).map_err(|e| e.to_string())?;
     let by_index: std::collections::HashMap<u64, &crate::recording::Frame> =
         rec.frames.iter().map(|f| (f.index, f)).collect();
@@ -189,14 +189,13 @@ pub fn process_recording(
             prior_err_deg: p.prior_err_deg,
             nongravity_ratio: p.nongravity_ratio,
             tilt_deg: p.tilt_deg,
-            image: img
-                .strip_prefix(&rec.root)
-                .unwrap_or(img)
+            image: std::path::absolute(img)
+                .unwrap_or_else(|_| img.to_path_buf())
                 .display()
                 .to_string(),
         })
         .collect();
-    Ok((rows, features.concat()))
+    Ok((rows, features.concat(), camera))
 }
 
 /// The metadata a dataset built with `backbone` has.
@@ -260,7 +259,8 @@ pub fn build(
             .map_err(|e| e.to_string())
             .and_then(|rec| process_recording(&rec, backbone, opts.mahony));
         match result {
-            Ok((rows, feats)) => {
+            Ok((rows, feats, camera)) => {
+                super::format::write_camera(&opts.out, &name, &camera)?;
                 write_session(&opts.out, &meta, &name, &rows, &feats)?;
                 report.frames_computed += rows.len();
                 report.built.push(name);

@@ -5,6 +5,7 @@
 //! DATASET/
 //!   dataset.json                      DatasetMeta: backbone id and sha256, feature shape, dtype
 //!   sessions/<name>/frames.csv        one FrameRow per frame (split column empty)
+//!   sessions/<name>/camera.json       the recording's camera (size, intrinsics, distortion)
 //!   sessions/<name>/features.safetensors
 //!                                     tensor "features", [frames, ...feature_shape], f16 or f32
 //!   index.csv                         every FrameRow of every finished session, with its split
@@ -134,7 +135,7 @@ pub struct FrameRow {
     pub nongravity_ratio: f64,
     /// Tilt of the ground truth, degrees.
     pub tilt_deg: f64,
-    /// The frame's image, as the recording names it.
+    /// The frame's image (absolute path when the dataset was built).
     pub image: String,
 }
 
@@ -198,6 +199,31 @@ fn frames_path(dataset: &Path, session: &str) -> PathBuf {
 
 fn features_path(dataset: &Path, session: &str) -> PathBuf {
     session_dir(dataset, session).join("features.safetensors")
+}
+
+/// Writes a session's `camera.json`.
+pub fn write_camera(
+    dataset: &Path,
+    session: &str,
+    camera: &crate::backbone::camera::Camera,
+) -> Result<(), DatasetError> {
+    let dir = session_dir(dataset, session);
+    std::fs::create_dir_all(&dir).map_err(|e| DatasetError::io(&dir, e))?;
+    write_json(&dir.join("camera.json"), camera)
+}
+
+/// Reads a session's `camera.json` (validated).
+pub fn read_camera(
+    dataset: &Path,
+    session: &str,
+) -> Result<crate::backbone::camera::Camera, DatasetError> {
+    let path = session_dir(dataset, session).join("camera.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| DatasetError::io(&path, e))?;
+    let cam: crate::backbone::camera::Camera =
+        serde_json::from_str(&text).map_err(|e| DatasetError::invalid(&path, e.to_string()))?;
+    cam.validate()
+        .map_err(|e| DatasetError::invalid(&path, e.to_string()))?;
+    Ok(cam)
 }
 
 /// Writes `dataset.json` atomically.

@@ -1,0 +1,183 @@
+//! `gravcal eval`: every method of the paper's Table 1 on the frames of a dataset split, as
+//! [`FramePrediction`]s for [`crate::report::write_report`].
+//!
+//! Per frame: the model's heads on the cached features (f32 and int8; fused, IMU-only =
+//! `g_corr`, image-only = `g_img`, τ), and the VP estimator on the frame's image undistorted by
+//! the same remap as the backbone's input but at 448×448 (LSD needs more pixels than 224),
+//! with the remap's ideal pinhole as its intrinsics. Latency: the remap and the backbone are
+//! timed on the first frames that have an image (single-threaded).
+use std::path::Path;
+use std::time::Instant;
+
+use rayon::prelude::*;
+
+use crate::backbone::image_input::load_rgb8;
+use crate::backbone::remap::{Normalization, RemapTable, TargetSpec};
+use crate::backbone::runtime::Backbone;
+use crate::dataset::format::read_camera;
+use crate::dataset::{Dataset, DatasetError, Split};
+use crate::eval_metrics::{FramePrediction, Latency};
+use crate::model::Model;
+use crate::predict::{PredictError, predict_features};
+use crate::vp_estimator::{Pinhole, VpSettings, estimate_gravity};
+
+/// Side of the undistorted view the VP estimator sees, px.
+pub const VP_VIEW: usize = 448;
+
+/// Why an evaluation failed.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    /// The dataset could not be read.
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    /// The model failed on a frame.
+    #[error("frame {frame}: {source}")]
+    Model {
+        /// Frame id.
+        frame: String,
+        /// The cause.
+        source: PredictError,
+    },
+    /// The split has no frames.
+    #[error("{0}: the {1} split has no frames")]
+    EmptySplit(String, &'static str),
+}
+
+/// The VP estimator's gravity for one frame, `None` when it gives no answer (no image, no
+/// camera, not enough lines).
+pub fn vp_for_frame(
+    image: &Path,
+    table: &RemapTable,
+    settings: &VpSettings,
+    seed: u64,
+) -> Option<[f64; 3]> {
+    let frame = load_rgb8(image).ok()?;
+    let planar = table
+        .apply_to_vec(&frame.data, frame.width, frame.height)
+        .ok()?;
+    let t = table.target();
+    let n = t.width * t.height;
+    let gray = image::GrayImage::from_fn(t.width as u32, t.height as u32, |x, y| {
+        let i = y as usize * t.width + x as usize;
+        let v = (planar[i] + planar[n + i] + planar[2 * n + i]) / 3.0;
+        image::Luma([v.clamp(0.0, 255.0) as u8])
+    });
+    let pin = Pinhole::new(t.fx, t.fy, t.cx, t.cy).ok()?;
+    estimate_gravity(&gray, &pin, settings, seed)
+        .ok()
+        .map(|e| [e.g_cam.x, e.g_cam.y, e.g_cam.z])
+}
+
+/// Every method on every frame of `split`. `backbone`: for the latency figures only.
+pub fn evaluate(
+    dataset: &Path,
+    split: Split,
+    model: &Model,
+    backbone: Option<&Backbone>,
+    with_vp: bool,
+) -> Result<(Vec<FramePrediction>, Latency), EvalError> {
+    let data = Dataset::open(dataset, Some(&[split]))?;
+    if data.rows.is_empty() {
+        return Err(EvalError::EmptySplit(
+            dataset.display().to_string(),
+            split.name(),
+        ));
+    }
+    let vp_settings = VpSettings::default();
+    let identity = Normalization {
+        mean: [0.0; 3],
+        std: [1.0; 3],
+    };
+    let sessions: std::collections::BTreeSet<&str> =
+        data.rows.iter().map(|r| r.session.as_str()).collect();
+    let tables: std::collections::HashMap<&str, RemapTable> = if with_vp {
+        sessions
+            .iter()
+            .filter_map(|s| {
+                let cam = read_camera(dataset, s).ok()?;
+                let spec = TargetSpec {
+                    width: VP_VIEW,
+                    height: VP_VIEW,
+                    ..TargetSpec::default()
+                };
+                RemapTable::new(&cam, &spec, &identity)
+                    .ok()
+                    .map(|t| (*s, t))
+            })
+            .collect()
+    } else {
+        Default::default()
+    };
+    let frames: Vec<FramePrediction> = (0..data.rows.len())
+        .into_par_iter()
+        .map(|i| {
+            let r = &data.rows[i];
+            let err = |source| EvalError::Model {
+                frame: r.frame_id.clone(),
+                source,
+            };
+            let f = data.feature(i);
+            let p32 = predict_features(model, f, r.prior(), false).map_err(err)?;
+            let p8 = predict_features(model, f, r.prior(), true).map_err(err)?;
+            let mut fp = FramePrediction::new(
+                &r.frame_id,
+                &r.session,
+                r.gt(),
+                r.prior(),
+                r.nongravity_ratio,
+            );
+            fp.tau = Some(p32.tau);
+            fp.fused = Some(p32.g_fused);
+            fp.img = Some(p32.g_img);
+            fp.corr = Some(p32.g_corr);
+            fp.fused_int8 = Some(p8.g_fused);
+            fp.vp = tables
+                .get(r.session.as_str())
+                .and_then(|t| vp_for_frame(Path::new(&r.image), t, &vp_settings, i as u64));
+            Ok(fp)
+        })
+        .collect::<Result<_, EvalError>>()?;
+    let latency = backbone.map_or_else(Latency::default, |b| measure_latency(&data, dataset, b));
+    Ok((frames, latency))
+}
+
+/// Mean remap and backbone times, ms, over up to 10 frames with an image and a camera.
+pub fn measure_latency(data: &Dataset, dataset: &Path, backbone: &Backbone) -> Latency {
+    let m = backbone.manifest();
+    let spec = TargetSpec {
+        width: m.input_width,
+        height: m.input_height,
+        ..TargetSpec::default()
+    };
+    let (mut remap_ms, mut bb_ms, mut n) = (0.0, 0.0, 0usize);
+    for r in data.rows.iter().take(10) {
+        let Ok(cam) = read_camera(dataset, &r.session) else {
+            continue;
+        };
+        let Ok(table) = RemapTable::new(&cam, &spec, &Normalization::from_manifest(m)) else {
+            continue;
+        };
+        let Ok(frame) = load_rgb8(Path::new(&r.image)) else {
+            continue;
+        };
+        let t0 = Instant::now();
+        let Ok(input) = table.apply_to_vec(&frame.data, frame.width, frame.height) else {
+            continue;
+        };
+        let t1 = Instant::now();
+        if backbone.run(&input).is_err() {
+            continue;
+        }
+        let t2 = Instant::now();
+        remap_ms += (t1 - t0).as_secs_f64() * 1e3;
+        bb_ms += (t2 - t1).as_secs_f64() * 1e3;
+        n += 1;
+    }
+    if n == 0 {
+        return Latency::default();
+    }
+    Latency {
+        remap: Some(remap_ms / n as f64),
+        backbone: Some(bb_ms / n as f64),
+    }
+}
