@@ -1,4 +1,43 @@
-//! The GravCal trainer: burn training of the heads and their quantized export.
+//! The GravCal trainer: burn training of the paper's heads (section 4) on cached backbone
+//! features, and their export for `gravcal-nostd` in f32 and int8.
 //!
-//! This crate is empty until the trainer lands (issue "burn trainer, quantized export and the
-//! shipped default model"); it exists so that the workspace has its final shape.
+//! | module | what |
+//! |---|---|
+//! | [`prior_mlp`] | PriorMLP and FiLM |
+//! | [`correction_head`] | residual rotation `δx, δy` and the gate τ |
+//! | [`image_head`] | image-only gravity |
+//! | [`model`] | the whole heads model, its variants, init, blob-layout conversion |
+//! | [`tensor_geometry`] | differentiable S² geometry (`R_y R_x`, safe angle) |
+//! | [`dense`] | burn `Linear` ↔ blob rows |
+//! | [`loss`] | the 4-term loss with the oracle gate target |
+//! | [`data`] | frames in memory, batches, feature standardization |
+//! | [`metrics`] | evaluation through gravcal-nostd's fusion, per-bin tables |
+//! | [`gate_calibration`] | τ/δ calibration on validation scenes |
+//! | [`train`] | the training loop |
+//! | [`export`] | model directory writer and loader |
+//! | [`plot`] | training curves PNG |
+//! | [`run`] | one CLI run end to end |
+//! | [`synthetic`] | seeded synthetic datasets (tests, benchmark) |
+//! | [`error`] | typed errors |
+
+pub mod correction_head;
+pub mod data;
+pub mod dense;
+pub mod error;
+pub mod export;
+pub mod gate_calibration;
+pub mod image_head;
+pub mod loss;
+pub mod metrics;
+pub mod model;
+pub mod plot;
+pub mod prior_mlp;
+pub mod run;
+pub mod synthetic;
+pub mod tensor_geometry;
+pub mod train;
+
+pub use error::TrainError;
+pub use export::{LoadedModel, load_model_dir};
+pub use model::{GravCalModel, Variant};
+pub use train::{TrainConfig, train};

@@ -1,0 +1,540 @@
+//! A trained model directory, written atomically, and its loader.
+//!
+//! ```text
+//! MODEL_DIR/
+//!   weights.safetensors   float weights of the six layers, exactly those of heads_f32.gchd:
+//!                         `<layer>.weight` [N, K] (row-major, y = W x + b) and `<layer>.bias`
+//!                         [N], layer ∈ prior1, prior2, corr1, corr2, img1, img2 (LayerId order)
+//!   heads_f32.gchd        GCHD v1 blob, f32 (gravcal-nostd)
+//!   heads_int8.gchd       GCHD v1 blob, int8 (see QUANTIZATION)
+//!   manifest.json         Manifest
+//!   train_log.csv         EpochLog per epoch
+//!   train.log             the trainer's log
+//!   curves.png            loss and validation error per epoch (plot module)
+//! ```
+//! The exported weights read **raw** backbone features: the training-time standardization and
+//! the gate calibration are folded into them ([`deployable_weights`]).
+
+use crate::data::{Frames, Standardization};
+use crate::error::TrainError;
+use crate::gate_calibration::{CalibrationFit, GateCalibration};
+use crate::metrics::{BinRow, Scores, VariantStats};
+use crate::train::{DataSummary, EpochLog, TrainConfig, TrainOutcome};
+use gravcal_host::atomic::write_atomic;
+use gravcal_host::dataset::DatasetMeta;
+use gravcal_host::heads_blob::{HeadsWeights, SplitMix64};
+use gravcal_nostd::blob::{Dims, HeadsBlob, LAYERS, LayerId, Precision};
+use gravcal_nostd::nalgebra::{Unit, Vector3};
+use safetensors::{Dtype, SafeTensors, tensor::TensorView};
+use std::io::Write;
+use std::path::Path;
+
+/// Tensor-name stem of each layer in `weights.safetensors`, in `LayerId` order.
+pub const LAYER_NAMES: [&str; 6] = ["prior1", "prior2", "corr1", "corr2", "img1", "img2"];
+
+/// The int8 scheme, as recorded in the manifest.
+pub const QUANTIZATION: &str = "symmetric int8, per-output-channel weight scales max|w|/127; \
+    per-tensor activation scales per layer input, calibrated on a seeded subset of the train \
+    split through the f32 heads; int32 accumulation, f32 rescale + bias; ReLU, FiLM, tanh, \
+    sigmoid and normalization in f32 (gravcal_nostd::heads)";
+
+/// Folds `z = (f − μ)/σ` into blob-layout weights trained on `z`, so they read raw `f`:
+/// `Img1`: `W' = W diag(1/σ)`, `b' = b − W (μ/σ)`; FiLM (`Prior2`): `γ' = γ/σ` (rows `0..C`
+/// scaled) and `β' = β − γ μ/σ` (rows `C+i` minus `μᵢ/σᵢ` times row `i`). Exact up to rounding.
+pub fn fold_standardization(w: &HeadsWeights, s: &Standardization) -> HeadsWeights {
+    let mut w = w.clone();
+    let c = w.dims.features;
+    let a: Vec<f32> = s.std.iter().map(|v| 1.0 / v).collect();
+    let sh: Vec<f32> = s.mean.iter().zip(&a).map(|(m, a)| -m * a).collect();
+    let img = LayerId::Img1 as usize;
+    for o in 0..w.dims.img_hidden {
+        let row = &mut w.weights[img][o * c..(o + 1) * c];
+        let mut shift = 0.0f64;
+        for j in 0..c {
+            shift += row[j] as f64 * sh[j] as f64;
+            row[j] *= a[j];
+        }
+        w.bias[img][o] += shift as f32;
+    }
+    let p2 = LayerId::Prior2 as usize;
+    let hp = w.dims.prior_hidden;
+    for i in 0..c {
+        let gamma_row: Vec<f32> = w.weights[p2][i * hp..(i + 1) * hp].to_vec();
+        let gamma_bias = w.bias[p2][i];
+        for (k, g) in gamma_row.iter().enumerate() {
+            w.weights[p2][(c + i) * hp + k] += sh[i] * g;
+            w.weights[p2][i * hp + k] = g * a[i];
+        }
+        w.bias[p2][c + i] += sh[i] * gamma_bias;
+        w.bias[p2][i] = gamma_bias * a[i];
+    }
+    w
+}
+
+/// The weights to ship: standardization then gate calibration folded in.
+pub fn deployable_weights(
+    w: &HeadsWeights,
+    s: Option<&Standardization>,
+    cal: &GateCalibration,
+) -> HeadsWeights {
+    let w = match s {
+        Some(s) => fold_standardization(w, s),
+        None => w.clone(),
+    };
+    cal.fold(&w)
+}
+
+/// A seeded calibration subset of raw (unstandardized) frames: `(prior, features)` pairs.
+pub fn calibration_samples(
+    frames: &Frames,
+    n: usize,
+    seed: u64,
+) -> Vec<(gravcal_nostd::geometry::UnitVec3, Vec<f32>)> {
+    let mut rng = SplitMix64(seed ^ 0xca11_b4a7);
+    let mut idx: Vec<usize> = (0..frames.len()).collect();
+    for i in (1..idx.len()).rev() {
+        let j = (rng.next_u64() % (i as u64 + 1)) as usize;
+        idx.swap(i, j);
+    }
+    idx.truncate(n);
+    idx.sort_unstable();
+    idx.iter()
+        .map(|&i| {
+            let p = frames.prior_of(i);
+            (
+                Unit::new_normalize(Vector3::new(p[0], p[1], p[2])),
+                frames.feature(i).to_vec(),
+            )
+        })
+        .collect()
+}
+
+/// Backbone facts copied from `dataset.json`.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct BackboneInfo {
+    /// Backbone id.
+    pub id: String,
+    /// sha256 of its ONNX file.
+    pub sha256: String,
+    /// Which output the features are.
+    pub feature_output: String,
+    /// Feature dimension `C`.
+    pub feature_dim: usize,
+    /// Input normalization before the backbone.
+    pub input_normalization: String,
+}
+
+impl BackboneInfo {
+    /// From a dataset's metadata.
+    pub fn of(meta: &DatasetMeta) -> Self {
+        BackboneInfo {
+            id: meta.backbone_id.clone(),
+            sha256: meta.backbone_sha256.clone(),
+            feature_output: meta.feature_output.clone(),
+            feature_dim: meta.feature_len(),
+            input_normalization: meta.input_normalization.clone(),
+        }
+    }
+}
+
+/// Metrics of one split.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct SplitMetrics {
+    /// Mean / median / P90 / P95 per variant and the prior.
+    pub variants: VariantStats,
+    /// By prior-error bin.
+    pub by_prior_error: Vec<BinRow>,
+}
+
+impl SplitMetrics {
+    /// From scores.
+    pub fn of(s: &Scores) -> Self {
+        SplitMetrics {
+            variants: s.stats(),
+            by_prior_error: s.bins(),
+        }
+    }
+}
+
+/// `manifest.json`.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Manifest {
+    /// `gravcal-train` version.
+    pub gravcal_train_version: String,
+    /// Command line of the run.
+    pub command_line: String,
+    /// Backbone.
+    pub backbone: BackboneInfo,
+    /// Hidden sizes and C.
+    pub dims: DimsInfo,
+    /// int8 scheme.
+    pub quantization: QuantInfo,
+    /// Whether a per-channel standardization was trained with and folded in.
+    pub standardization_folded: bool,
+    /// Gate calibration fit.
+    pub gate_calibration: CalibrationFit,
+    /// Training settings.
+    pub training: TrainConfig,
+    /// Frames and sessions per split.
+    pub data: DataSummary,
+    /// Best epoch (1-based).
+    pub best_epoch: usize,
+    /// s/epoch.
+    pub seconds_per_epoch: f64,
+    /// Peak memory, MiB.
+    pub peak_rss_mib: f64,
+    /// Validation metrics of the best checkpoint with the uncalibrated gate.
+    pub validation_uncalibrated: SplitMetrics,
+    /// Validation metrics as shipped (calibrated gate).
+    pub validation: SplitMetrics,
+    /// Test metrics as shipped, when the dataset has a test split.
+    pub test: Option<SplitMetrics>,
+    /// int8 vs f32 on the validation frames: mean and P99 angular difference (degrees),
+    /// mean |Δτ|.
+    pub int8_vs_f32: Option<Int8Parity>,
+    /// Blob sizes in bytes.
+    pub blob_bytes: BlobSizes,
+}
+
+/// Dimensions.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DimsInfo {
+    /// `C`.
+    pub features: usize,
+    /// `H_p`.
+    pub prior_hidden: usize,
+    /// `H_c`.
+    pub corr_hidden: usize,
+    /// `H_i`.
+    pub img_hidden: usize,
+}
+
+impl From<Dims> for DimsInfo {
+    fn from(d: Dims) -> Self {
+        DimsInfo {
+            features: d.features,
+            prior_hidden: d.prior_hidden,
+            corr_hidden: d.corr_hidden,
+            img_hidden: d.img_hidden,
+        }
+    }
+}
+
+/// Quantization facts.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct QuantInfo {
+    /// [`QUANTIZATION`].
+    pub scheme: String,
+    /// Calibration frames.
+    pub calibration_frames: usize,
+    /// Activation scale per layer input, `LayerId` order.
+    pub activation_scales: [f32; 6],
+}
+
+/// int8 against f32.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Int8Parity {
+    /// Frames compared.
+    pub n: usize,
+    /// Mean angular difference of the fused estimate, degrees.
+    pub mean_deg: f64,
+    /// P99.
+    pub p99_deg: f64,
+    /// Mean |Δτ|.
+    pub mean_abs_dtau: f64,
+}
+
+/// Blob sizes.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct BlobSizes {
+    /// f32.
+    pub f32: usize,
+    /// int8.
+    pub int8: usize,
+}
+
+/// int8 vs f32 blobs on `(prior, raw features)` samples.
+pub fn int8_parity(
+    f32_blob: &[u8],
+    int8_blob: &[u8],
+    samples: &[(gravcal_nostd::geometry::UnitVec3, Vec<f32>)],
+) -> Result<Int8Parity, TrainError> {
+    use gravcal_nostd::fusion::estimate;
+    use gravcal_nostd::geometry::angle_deg;
+    use gravcal_nostd::heads::{Features, Scratch};
+    let parse = |b| HeadsBlob::parse(b).map_err(|e| TrainError::Config(format!("blob: {e:?}")));
+    let (bf, bq) = (parse(f32_blob)?, parse(int8_blob)?);
+    let mut s = Box::new(Scratch::<
+        { gravcal_nostd::blob::MAX_FEATURES },
+        { gravcal_nostd::blob::MAX_HIDDEN },
+    >::new());
+    let (mut d, mut dt) = (Vec::new(), Vec::new());
+    for (g, f) in samples {
+        let (Ok(a), Ok(b)) = (
+            estimate(&bf, g, Features::F32(f), &mut s),
+            estimate(&bq, g, Features::F32(f), &mut s),
+        ) else {
+            continue;
+        };
+        d.push(angle_deg(&a.g_cam, &b.g_cam) as f64);
+        dt.push((a.tau - b.tau).abs() as f64);
+    }
+    let mut sorted = d.clone();
+    sorted.sort_by(f64::total_cmp);
+    Ok(Int8Parity {
+        n: d.len(),
+        mean_deg: crate::metrics::mean(&d),
+        p99_deg: gravcal_host::stats::percentile_sorted(&sorted, 99.0),
+        mean_abs_dtau: crate::metrics::mean(&dt),
+    })
+}
+
+fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
+    write_atomic(path, |w| w.write_all(bytes)).map_err(|e| TrainError::io(path, e))
+}
+
+/// `weights.safetensors` bytes of blob-layout weights.
+pub fn safetensors_bytes(w: &HeadsWeights) -> Result<Vec<u8>, TrainError> {
+    let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = LAYERS
+        .iter()
+        .enumerate()
+        .flat_map(|(i, &id)| {
+            let (k, n) = w.dims.shape(id);
+            let le = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+            [
+                (
+                    format!("{}.weight", LAYER_NAMES[i]),
+                    le(&w.weights[i]),
+                    vec![n, k],
+                ),
+                (format!("{}.bias", LAYER_NAMES[i]), le(&w.bias[i]), vec![n]),
+            ]
+        })
+        .collect();
+    let views = bytes
+        .iter()
+        .map(|(name, b, shape)| {
+            TensorView::new(Dtype::F32, shape.clone(), b)
+                .map(|v| (name.clone(), v))
+                .map_err(|e| TrainError::Config(e.to_string()))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut meta = std::collections::HashMap::new();
+    meta.insert(
+        "layout".to_string(),
+        "gravcal heads, LayerId order; weight [N, K] row-major, y = W x + b; reads raw features"
+            .to_string(),
+    );
+    safetensors::serialize(views, Some(meta)).map_err(|e| TrainError::Config(e.to_string()))
+}
+
+/// Reads blob-layout weights from a `weights.safetensors` file.
+pub fn read_safetensors(path: &Path) -> Result<HeadsWeights, TrainError> {
+    let bytes = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
+    let st =
+        SafeTensors::deserialize(&bytes).map_err(|e| TrainError::bad_file(path, e.to_string()))?;
+    let get = |name: &str| -> Result<(Vec<usize>, Vec<f32>), TrainError> {
+        let t = st
+            .tensor(name)
+            .map_err(|e| TrainError::bad_file(path, format!("tensor `{name}`: {e}")))?;
+        if t.dtype() != Dtype::F32 {
+            return Err(TrainError::bad_file(
+                path,
+                format!("tensor `{name}` is not f32"),
+            ));
+        }
+        let v: Vec<f32> = t
+            .data()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        if !v.iter().all(|x| x.is_finite()) {
+            return Err(TrainError::bad_file(
+                path,
+                format!("tensor `{name}` has non-finite values"),
+            ));
+        }
+        Ok((t.shape().to_vec(), v))
+    };
+    let mut weights: [Vec<f32>; 6] = Default::default();
+    let mut bias: [Vec<f32>; 6] = Default::default();
+    let mut shapes = [(0usize, 0usize); 6];
+    for i in 0..6 {
+        let (ws, wv) = get(&format!("{}.weight", LAYER_NAMES[i]))?;
+        let (bs, bv) = get(&format!("{}.bias", LAYER_NAMES[i]))?;
+        let (&[n, k], &[nb]) = (ws.as_slice(), bs.as_slice()) else {
+            return Err(TrainError::bad_file(
+                path,
+                format!("layer {}: bad rank", LAYER_NAMES[i]),
+            ));
+        };
+        if nb != n {
+            return Err(TrainError::bad_file(
+                path,
+                format!("layer {}: {nb} biases for {n} rows", LAYER_NAMES[i]),
+            ));
+        }
+        shapes[i] = (k, n);
+        weights[i] = wv;
+        bias[i] = bv;
+    }
+    let dims = Dims {
+        features: shapes[LayerId::Corr1 as usize].0,
+        prior_hidden: shapes[LayerId::Prior1 as usize].1,
+        corr_hidden: shapes[LayerId::Corr1 as usize].1,
+        img_hidden: shapes[LayerId::Img1 as usize].1,
+    };
+    for (i, &id) in LAYERS.iter().enumerate() {
+        if dims.shape(id) != shapes[i] {
+            return Err(TrainError::bad_file(
+                path,
+                format!(
+                    "layer {}: shape {:?} does not fit dims {dims:?}",
+                    LAYER_NAMES[i], shapes[i]
+                ),
+            ));
+        }
+    }
+    Ok(HeadsWeights {
+        dims,
+        weights,
+        bias,
+    })
+}
+
+/// Writes the model directory. `raw_train` are the **raw** (unstandardized) training frames,
+/// from which the int8 calibration subset is drawn; `raw_val` the raw validation frames for the
+/// int8 parity numbers.
+#[allow(clippy::too_many_arguments)]
+pub fn write_model_dir(
+    dir: &Path,
+    outcome: &TrainOutcome,
+    cfg: &TrainConfig,
+    meta: &DatasetMeta,
+    raw_train: &Frames,
+    raw_val: &Frames,
+    calibration_frames: usize,
+    command_line: &str,
+    log_text: &str,
+) -> Result<Manifest, TrainError> {
+    std::fs::create_dir_all(dir).map_err(|e| TrainError::io(dir, e))?;
+    let w = deployable_weights(
+        &outcome.weights,
+        outcome.standardization.as_ref(),
+        &outcome.calibration.chosen,
+    );
+    let samples = calibration_samples(raw_train, calibration_frames, cfg.seed);
+    let scales = w.calibrate(&samples)?;
+    let fb = w.to_f32_blob()?;
+    let qb = w.to_int8_blob(&scales)?;
+    let parity = if raw_val.is_empty() {
+        None
+    } else {
+        Some(int8_parity(
+            &fb,
+            &qb,
+            &calibration_samples(raw_val, usize::MAX, 1),
+        )?)
+    };
+    write_bytes(&dir.join("weights.safetensors"), &safetensors_bytes(&w)?)?;
+    write_bytes(&dir.join("heads_f32.gchd"), &fb)?;
+    write_bytes(&dir.join("heads_int8.gchd"), &qb)?;
+    let mut csv = String::from(
+        "epoch,lr,train_loss,train_main_deg,val_loss,val_fused_deg,val_imu_only_deg,val_image_only_deg,val_mean_tau,skipped_batches,seconds\n",
+    );
+    for h in &outcome.history {
+        csv.push_str(&csv_row(h));
+    }
+    write_bytes(&dir.join("train_log.csv"), csv.as_bytes())?;
+    write_bytes(&dir.join("train.log"), log_text.as_bytes())?;
+    let png = crate::plot::curves_png(&outcome.history, outcome.val.stats().prior.mean)?;
+    write_bytes(&dir.join("curves.png"), &png)?;
+    let manifest = Manifest {
+        gravcal_train_version: env!("CARGO_PKG_VERSION").to_string(),
+        command_line: command_line.to_string(),
+        backbone: BackboneInfo::of(meta),
+        dims: w.dims.into(),
+        quantization: QuantInfo {
+            scheme: QUANTIZATION.to_string(),
+            calibration_frames: samples.len(),
+            activation_scales: scales,
+        },
+        standardization_folded: outcome.standardization.is_some(),
+        gate_calibration: outcome.calibration.clone(),
+        training: cfg.clone(),
+        data: outcome.summary.clone(),
+        best_epoch: outcome.best_epoch,
+        seconds_per_epoch: outcome.seconds_per_epoch,
+        peak_rss_mib: outcome.peak_rss_mib,
+        validation_uncalibrated: SplitMetrics::of(&outcome.val_uncalibrated),
+        validation: SplitMetrics::of(&outcome.val),
+        test: outcome.test.as_ref().map(SplitMetrics::of),
+        int8_vs_f32: parity,
+        blob_bytes: BlobSizes {
+            f32: w.dims.blob_len(Precision::F32),
+            int8: w.dims.blob_len(Precision::Int8),
+        },
+    };
+    let json =
+        serde_json::to_string_pretty(&manifest).map_err(|e| TrainError::Config(e.to_string()))?;
+    write_bytes(&dir.join("manifest.json"), json.as_bytes())?;
+    Ok(manifest)
+}
+
+fn csv_row(h: &EpochLog) -> String {
+    format!(
+        "{},{:e},{},{},{},{},{},{},{},{},{}\n",
+        h.epoch,
+        h.lr,
+        h.train_loss,
+        h.train_main_deg,
+        h.val_loss,
+        h.val_fused_deg,
+        h.val_imu_only_deg,
+        h.val_image_only_deg,
+        h.val_mean_tau,
+        h.skipped_batches,
+        h.seconds
+    )
+}
+
+/// A model directory read back.
+#[derive(Clone, Debug)]
+pub struct LoadedModel {
+    /// Deployable weights (raw features, calibration folded).
+    pub weights: HeadsWeights,
+    /// `manifest.json` as JSON.
+    pub manifest: serde_json::Value,
+}
+
+/// Loads a model directory written by [`write_model_dir`] (for `--init`): the weights from
+/// `weights.safetensors`, checked against `manifest.json`'s dims and against `heads_f32.gchd`.
+pub fn load_model_dir(dir: &Path) -> Result<LoadedModel, TrainError> {
+    let mpath = dir.join("manifest.json");
+    let text = std::fs::read_to_string(&mpath).map_err(|e| TrainError::io(&mpath, e))?;
+    let manifest: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| TrainError::bad_file(&mpath, e.to_string()))?;
+    let dims: DimsInfo = serde_json::from_value(manifest["dims"].clone())
+        .map_err(|e| TrainError::bad_file(&mpath, format!("dims: {e}")))?;
+    let wpath = dir.join("weights.safetensors");
+    let weights = read_safetensors(&wpath)?;
+    if DimsInfo::from(weights.dims) != dims {
+        return Err(TrainError::bad_file(
+            &wpath,
+            format!(
+                "dims {:?} differ from manifest.json's {dims:?}",
+                weights.dims
+            ),
+        ));
+    }
+    let bpath = dir.join("heads_f32.gchd");
+    let blob = std::fs::read(&bpath).map_err(|e| TrainError::io(&bpath, e))?;
+    HeadsBlob::parse(&blob).map_err(|e| TrainError::bad_file(&bpath, format!("{e:?}")))?;
+    if blob != weights.to_f32_blob()? {
+        return Err(TrainError::bad_file(
+            &bpath,
+            "does not match weights.safetensors",
+        ));
+    }
+    Ok(LoadedModel { weights, manifest })
+}

@@ -1,0 +1,107 @@
+//! `gravcal-train`: trains the GravCal heads on a dataset of cached features and writes a model
+//! directory (see `gravcal_train::export`).
+
+use clap::Parser;
+use gravcal_train::run::{DEFAULT_CALIBRATION_FRAMES, RunArgs, run};
+use gravcal_train::train::TrainConfig;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Train the GravCal heads (paper section 4) and export them for gravcal-nostd.
+#[derive(Parser, Debug)]
+#[command(name = "gravcal-train", version)]
+struct Cli {
+    /// Dataset folder (dataset.json, index.csv, sessions/).
+    #[arg(long)]
+    dataset: PathBuf,
+    /// Output model folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Epochs.
+    #[arg(long, default_value_t = 50)]
+    epochs: usize,
+    /// Batch size.
+    #[arg(long, default_value_t = 64)]
+    batch: usize,
+    /// Peak learning rate of the heads (cosine-annealed to 0).
+    #[arg(long, default_value_t = 5e-5)]
+    lr_heads: f64,
+    /// Learning rate of unfrozen backbone blocks (recorded; only heads train today).
+    #[arg(long, default_value_t = 2e-6)]
+    lr_backbone: f64,
+    /// Seed of initialisation and shuffling.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Start from a trained model folder (Group II adaptation).
+    #[arg(long)]
+    init: Option<PathBuf>,
+    /// Train on only the first N frames of the train split.
+    #[arg(long)]
+    finetune_frames: Option<usize>,
+    /// Hidden widths H_p,H_c,H_i (default 32,128,256).
+    #[arg(long, value_parser = parse_hidden)]
+    hidden: Option<(usize, usize, usize)>,
+    /// Do not standardize features per channel.
+    #[arg(long)]
+    no_standardize: bool,
+    /// Do not calibrate the gate on the validation split.
+    #[arg(long)]
+    no_gate_calibration: bool,
+    /// int8 activation-calibration frames from the train split.
+    #[arg(long, default_value_t = DEFAULT_CALIBRATION_FRAMES)]
+    calibration_frames: usize,
+}
+
+fn parse_hidden(s: &str) -> Result<(usize, usize, usize), String> {
+    let v: Vec<usize> = s
+        .split(',')
+        .map(|p| p.trim().parse::<usize>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("--hidden `{s}`: expected three integers H_p,H_c,H_i"))?;
+    match v.as_slice() {
+        &[p, c, i] if [p, c, i].iter().all(|&h| (1..=1024).contains(&h)) => Ok((p, c, i)),
+        _ => Err(format!("--hidden `{s}`: expected three widths in 1..=1024")),
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let args = RunArgs {
+        dataset: cli.dataset,
+        out: cli.out.clone(),
+        init: cli.init,
+        config: TrainConfig {
+            epochs: cli.epochs,
+            batch: cli.batch,
+            lr_heads: cli.lr_heads,
+            lr_backbone: cli.lr_backbone,
+            seed: cli.seed,
+            hidden: cli.hidden,
+            init: None,
+            finetune_frames: cli.finetune_frames,
+            standardize: !cli.no_standardize,
+            calibrate_gate: !cli.no_gate_calibration,
+            progress: true,
+        },
+        calibration_frames: cli.calibration_frames,
+        command_line: std::env::args().collect::<Vec<_>>().join(" "),
+        echo: true,
+    };
+    match run(&args) {
+        Ok(m) => {
+            eprintln!(
+                "wrote {} (best epoch {}, validation fused mean {:.2}°, {:.2} s/epoch, peak {:.0} MiB)",
+                cli.out.display(),
+                m.best_epoch,
+                m.validation.variants.fused.mean,
+                m.seconds_per_epoch,
+                m.peak_rss_mib
+            );
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("gravcal-train: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

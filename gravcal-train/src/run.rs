@@ -1,0 +1,97 @@
+//! One whole `gravcal-train` run: open the dataset, optionally load `--init`, train, export.
+
+use crate::data::Frames;
+use crate::error::TrainError;
+use crate::export::{Manifest, load_model_dir, write_model_dir};
+use crate::train::{TrainConfig, train};
+use gravcal_host::dataset::{Dataset, Split};
+use std::io::Write;
+use std::path::PathBuf;
+
+/// Default size of the int8 calibration subset of the train split.
+pub const DEFAULT_CALIBRATION_FRAMES: usize = 512;
+
+/// What a run needs beyond [`TrainConfig`].
+#[derive(Clone, Debug)]
+pub struct RunArgs {
+    /// Dataset folder.
+    pub dataset: PathBuf,
+    /// Output model folder.
+    pub out: PathBuf,
+    /// Model folder to start from.
+    pub init: Option<PathBuf>,
+    /// Training settings (`init` is filled from [`RunArgs::init`]).
+    pub config: TrainConfig,
+    /// int8 calibration frames.
+    pub calibration_frames: usize,
+    /// Command line, for the manifest.
+    pub command_line: String,
+    /// Echo the log to stderr.
+    pub echo: bool,
+}
+
+/// Writes to stderr (optionally) and keeps a copy.
+struct Tee {
+    echo: bool,
+    text: Vec<u8>,
+}
+
+impl Write for Tee {
+    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+        if self.echo {
+            std::io::stderr().write_all(b)?;
+        }
+        self.text.extend_from_slice(b);
+        Ok(b.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+/// Runs training and export; returns the manifest written.
+pub fn run(args: &RunArgs) -> Result<Manifest, TrainError> {
+    let ds = Dataset::open(&args.dataset, None)?;
+    let mut cfg = args.config.clone();
+    if let Some(dir) = &args.init {
+        cfg.init = Some(load_model_dir(dir)?.weights);
+    }
+    let mut log = Tee {
+        echo: args.echo,
+        text: Vec::new(),
+    };
+    writeln!(
+        log,
+        "gravcal-train {}: {}",
+        env!("CARGO_PKG_VERSION"),
+        args.command_line
+    )
+    .ok();
+    let outcome = train(&ds, &cfg, &mut log)?;
+    let mut train_idx = ds.split_indices(Split::Train);
+    if let Some(n) = cfg.finetune_frames {
+        train_idx.truncate(n);
+    }
+    let raw_train = Frames::from_dataset(&ds, &train_idx)?;
+    let raw_val = Frames::from_dataset(&ds, &ds.split_indices(Split::Val))?;
+    let m = write_model_dir(
+        &args.out,
+        &outcome,
+        &cfg,
+        &ds.meta,
+        &raw_train,
+        &raw_val,
+        args.calibration_frames,
+        &args.command_line,
+        &String::from_utf8_lossy(&log.text),
+    )?;
+    if let Some(p) = &m.int8_vs_f32 {
+        writeln!(
+            log,
+            "int8 vs f32 on validation: mean {:.3}°, P99 {:.3}°, mean |Δτ| {:.4}; int8 blob {} bytes",
+            p.mean_deg, p.p99_deg, p.mean_abs_dtau, m.blob_bytes.int8
+        )
+        .ok();
+    }
+    Ok(m)
+}

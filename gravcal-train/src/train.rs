@@ -1,0 +1,424 @@
+//! The training loop: Adam, cosine annealing, seeded init and shuffling, best checkpoint by the
+//! validation mean fused error, gate calibration on the validation split.
+//!
+//! Determinism: the initial weights come from [`crate::model::init_weights`] (SplitMix64, not
+//! burn's RNG), the epoch order from a SplitMix64 seeded with the seed and the epoch, and the
+//! `flex` backend runs single-threaded, so the same seed and data give bit-identical weights.
+//!
+//! What is trained: the heads. The hook for fine-tuning backbone blocks (the issue's variants)
+//! is the dataset's `feature_output`: a dataset whose features are a block activation rather
+//! than the pooled vector needs a trainable block module in front of [`GravCalModel`], trained
+//! with `lr_backbone` as a second Adam parameter group; this crate refuses such datasets today.
+
+use crate::data::{Frames, Standardization};
+use crate::error::TrainError;
+use crate::gate_calibration::{self, CalibrationFit, GateCalibration};
+use crate::loss::loss;
+use crate::metrics::{RawOutputs, Scores, run_heads, score};
+use crate::model::{GravCalModel, Variant, default_dims, init_weights};
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::prelude::*;
+use gravcal_host::dataset::{Dataset, Split};
+use gravcal_host::heads_blob::{HeadsWeights, SplitMix64};
+use gravcal_nostd::blob::Dims;
+use std::io::Write;
+use std::time::Instant;
+
+/// Settings of a training run (the CLI's options).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct TrainConfig {
+    /// Epochs.
+    pub epochs: usize,
+    /// Batch size.
+    pub batch: usize,
+    /// Peak learning rate of the heads.
+    pub lr_heads: f64,
+    /// Learning rate of unfrozen backbone blocks (unused while only heads train; recorded).
+    pub lr_backbone: f64,
+    /// Seed of init and shuffling.
+    pub seed: u64,
+    /// Hidden widths `(H_p, H_c, H_i)`; `None`: the defaults.
+    pub hidden: Option<(usize, usize, usize)>,
+    /// Start from these weights (blob layout, raw-feature space) instead of a fresh init.
+    #[serde(skip)]
+    pub init: Option<HeadsWeights>,
+    /// Train on only the first N frames of the train split (Group II adaptation).
+    pub finetune_frames: Option<usize>,
+    /// Standardize features per channel (fresh models only; folded at export).
+    pub standardize: bool,
+    /// Fit the gate calibration on the validation split.
+    pub calibrate_gate: bool,
+    /// Show a progress bar.
+    pub progress: bool,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            epochs: 50,
+            batch: 64,
+            lr_heads: 5e-5,
+            lr_backbone: 2e-6,
+            seed: 0,
+            hidden: None,
+            init: None,
+            finetune_frames: None,
+            standardize: true,
+            calibrate_gate: true,
+            progress: false,
+        }
+    }
+}
+
+/// One epoch's numbers (a row of `train_log.csv`).
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct EpochLog {
+    /// 1-based.
+    pub epoch: usize,
+    /// Learning rate at the epoch's start.
+    pub lr: f64,
+    /// Mean training loss.
+    pub train_loss: f64,
+    /// Mean training `L_main`, degrees.
+    pub train_main_deg: f64,
+    /// Validation loss.
+    pub val_loss: f64,
+    /// Validation mean errors, degrees.
+    pub val_fused_deg: f64,
+    /// IMU-only.
+    pub val_imu_only_deg: f64,
+    /// Image-only.
+    pub val_image_only_deg: f64,
+    /// Mean τ on validation.
+    pub val_mean_tau: f64,
+    /// Batches skipped for a non-finite loss.
+    pub skipped_batches: usize,
+    /// Wall time of the epoch (training and validation), s.
+    pub seconds: f64,
+}
+
+/// What a run produced.
+#[derive(Clone, Debug)]
+pub struct TrainOutcome {
+    /// Best weights, in the training feature space (before folding).
+    pub weights: HeadsWeights,
+    /// Standardization the weights expect (fold it at export).
+    pub standardization: Option<Standardization>,
+    /// Gate calibration fitted on validation (identity when off).
+    pub calibration: CalibrationFit,
+    /// Per epoch.
+    pub history: Vec<EpochLog>,
+    /// Validation loss of the initial weights (before any step).
+    pub initial_val_loss: f64,
+    /// 1-based epoch of the best checkpoint.
+    pub best_epoch: usize,
+    /// Validation scores of the best checkpoint before calibration.
+    pub val_uncalibrated: Scores,
+    /// And after.
+    pub val: Scores,
+    /// Test-split scores after calibration (when the dataset has test frames).
+    pub test: Option<Scores>,
+    /// Frames and sessions per split used.
+    pub summary: DataSummary,
+    /// Mean seconds per epoch.
+    pub seconds_per_epoch: f64,
+    /// Peak resident memory (VmHWM), MiB.
+    pub peak_rss_mib: f64,
+}
+
+/// Frames and sessions per split.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct DataSummary {
+    /// Training frames.
+    pub train_frames: usize,
+    /// Training sessions.
+    pub train_sessions: usize,
+    /// Validation frames.
+    pub val_frames: usize,
+    /// Validation sessions.
+    pub val_sessions: usize,
+    /// Test frames.
+    pub test_frames: usize,
+    /// Test sessions.
+    pub test_sessions: usize,
+}
+
+/// Peak resident set size of this process in MiB (`VmHWM` of `/proc/self/status`; 0 where
+/// there is no such file).
+pub fn peak_rss_mib() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+        })
+        .map_or(0.0, |kib| kib / 1024.0)
+}
+
+/// Cosine annealing from `lr0` to 0 over `total` steps, at step `t`.
+pub fn cosine_lr(lr0: f64, t: usize, total: usize) -> f64 {
+    let x = t as f64 / total.max(1) as f64;
+    0.5 * lr0 * (1.0 + (std::f64::consts::PI * x.min(1.0)).cos())
+}
+
+fn shuffled(n: usize, seed: u64, epoch: usize) -> Vec<usize> {
+    let mut rng = SplitMix64(seed ^ (epoch as u64 + 1).wrapping_mul(0xA076_1D64_78BD_642F));
+    let mut v: Vec<usize> = (0..n).collect();
+    for i in (1..n).rev() {
+        let j = (rng.next_u64() % (i as u64 + 1)) as usize;
+        v.swap(i, j);
+    }
+    v
+}
+
+fn weights_finite(w: &HeadsWeights) -> bool {
+    w.weights
+        .iter()
+        .chain(w.bias.iter())
+        .all(|v| v.iter().all(|x| x.is_finite()))
+}
+
+/// Trains on an opened dataset. `log` receives the per-epoch lines and the final tables.
+pub fn train(
+    ds: &Dataset,
+    cfg: &TrainConfig,
+    log: &mut dyn Write,
+) -> Result<TrainOutcome, TrainError> {
+    if cfg.epochs == 0 || cfg.batch == 0 || !(cfg.lr_heads.is_finite() && cfg.lr_heads > 0.0) {
+        return Err(TrainError::Config(
+            "epochs and batch must be > 0 and lr-heads finite and > 0".into(),
+        ));
+    }
+    if ds.meta.feature_shape.len() != 1 {
+        return Err(TrainError::BadDataset {
+            path: ds.root.clone(),
+            message: format!(
+                "features `{}` of shape {:?}: this trainer takes pooled (1-D) features; \
+                 training on block activations (fine-tuning backbone blocks) is not built yet",
+                ds.meta.feature_output, ds.meta.feature_shape
+            ),
+        });
+    }
+    let c = ds.meta.feature_len();
+    let mut train_idx = ds.split_indices(Split::Train);
+    if let Some(n) = cfg.finetune_frames {
+        train_idx.truncate(n);
+    }
+    if train_idx.is_empty() {
+        return Err(TrainError::BadDataset {
+            path: ds.root.clone(),
+            message: "no training frames (index.csv has no `train` rows)".into(),
+        });
+    }
+    let mut train_set = Frames::from_dataset(ds, &train_idx)?;
+    let mut val_set = Frames::from_dataset(ds, &ds.split_indices(Split::Val))?;
+    let mut test_set = Frames::from_dataset(ds, &ds.split_indices(Split::Test))?;
+    let summary = DataSummary {
+        train_frames: train_set.len(),
+        train_sessions: train_set.sessions(),
+        val_frames: val_set.len(),
+        val_sessions: val_set.sessions(),
+        test_frames: test_set.len(),
+        test_sessions: test_set.sessions(),
+    };
+    if val_set.is_empty() {
+        writeln!(
+            log,
+            "warning: no validation frames; the last epoch is kept and the gate is not calibrated"
+        )
+        .ok();
+    }
+
+    let initial = match &cfg.init {
+        Some(w) => {
+            if w.dims.features != c {
+                return Err(TrainError::Config(format!(
+                    "--init model has C = {}, the dataset's features have {c}",
+                    w.dims.features
+                )));
+            }
+            w.clone()
+        }
+        None => {
+            let dims = match cfg.hidden {
+                Some((p, h, i)) => Dims {
+                    features: c,
+                    prior_hidden: p,
+                    corr_hidden: h,
+                    img_hidden: i,
+                },
+                None => default_dims(c),
+            };
+            init_weights(dims, cfg.seed)
+        }
+    };
+    // A model from --init already reads raw features (any standardization was folded in).
+    let standardization = (cfg.standardize && cfg.init.is_none()).then(|| {
+        let s = Standardization::fit(&train_set);
+        for f in [&mut train_set, &mut val_set, &mut test_set] {
+            s.apply(f);
+        }
+        s
+    });
+
+    let plain = Device::flex();
+    let device = plain.clone().autodiff();
+    let mut model = GravCalModel::from_weights(&initial, &device);
+    let mut optim = AdamConfig::new().with_epsilon(1e-8).init();
+    let steps_per_epoch = train_set.len().div_ceil(cfg.batch);
+    let total_steps = steps_per_epoch * cfg.epochs;
+
+    let initial_val_loss = run_heads(&model.valid(), &val_set, &plain, 256).loss;
+    let mut history = Vec::new();
+    let mut best: Option<(f64, usize, HeadsWeights, RawOutputs)> = None;
+    let mut step = 0usize;
+    for epoch in 0..cfg.epochs {
+        let t0 = Instant::now();
+        let bar = if cfg.progress {
+            indicatif::ProgressBar::new(steps_per_epoch as u64)
+        } else {
+            indicatif::ProgressBar::hidden()
+        };
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "epoch {msg} [{bar:30}] {pos}/{len} batches, {elapsed}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        bar.set_message(format!("{}/{}", epoch + 1, cfg.epochs));
+        let lr_start = cosine_lr(cfg.lr_heads, step, total_steps);
+        let order = shuffled(train_set.len(), cfg.seed, epoch);
+        let (mut loss_sum, mut main_sum, mut seen, mut skipped) = (0.0f64, 0.0f64, 0usize, 0);
+        for chunk in order.chunks(cfg.batch) {
+            let b = train_set.batch(chunk, &device);
+            let fw = model.forward(b.features, b.prior, Variant::Fused);
+            let l = loss(&fw, b.gt, b.tau_star);
+            let total = l.total.clone().into_scalar::<f32>();
+            if !total.is_finite() {
+                skipped += 1;
+            } else {
+                loss_sum += total as f64 * chunk.len() as f64;
+                main_sum += l.main.clone().into_scalar::<f32>() as f64 * chunk.len() as f64;
+                seen += chunk.len();
+                let grads = GradientsParams::from_grads(l.total.backward(), &model);
+                let lr = cosine_lr(cfg.lr_heads, step, total_steps);
+                model = optim.step(lr, model, grads);
+            }
+            step += 1;
+            bar.inc(1);
+        }
+        bar.finish_and_clear();
+
+        let valid = model.valid();
+        let w = valid.to_weights();
+        if !weights_finite(&w) {
+            return Err(TrainError::Diverged(format!(
+                "non-finite weights after epoch {}",
+                epoch + 1
+            )));
+        }
+        let raw = run_heads(&valid, &val_set, &plain, 256);
+        let val_scores = score(&val_set, &raw, &GateCalibration::IDENTITY);
+        let st = val_scores.stats();
+        let row = EpochLog {
+            epoch: epoch + 1,
+            lr: lr_start,
+            train_loss: loss_sum / seen.max(1) as f64,
+            train_main_deg: (main_sum / seen.max(1) as f64).to_degrees(),
+            val_loss: raw.loss,
+            val_fused_deg: st.fused.mean,
+            val_imu_only_deg: st.imu_only.mean,
+            val_image_only_deg: st.image_only.mean,
+            val_mean_tau: st.mean_tau,
+            skipped_batches: skipped,
+            seconds: t0.elapsed().as_secs_f64(),
+        };
+        writeln!(
+            log,
+            "epoch {:>3}/{}: lr {:.2e} train loss {:.4} ({:.2}°) val loss {:.4} fused {:.2}° imu-only {:.2}° image-only {:.2}° tau {:.3} skipped {} {:.2}s",
+            row.epoch,
+            cfg.epochs,
+            row.lr,
+            row.train_loss,
+            row.train_main_deg,
+            row.val_loss,
+            row.val_fused_deg,
+            row.val_imu_only_deg,
+            row.val_image_only_deg,
+            row.val_mean_tau,
+            row.skipped_batches,
+            row.seconds
+        )
+        .ok();
+        let key = if val_set.is_empty() {
+            -(epoch as f64)
+        } else {
+            st.fused.mean
+        };
+        if best.as_ref().is_none_or(|b| key < b.0) {
+            best = Some((key, epoch + 1, w, raw));
+        }
+        history.push(row);
+    }
+    let Some((_, best_epoch, weights, raw)) = best else {
+        return Err(TrainError::Config("no epoch ran".into()));
+    };
+
+    let val_uncalibrated = score(&val_set, &raw, &GateCalibration::IDENTITY);
+    let calibration = if cfg.calibrate_gate && !val_set.is_empty() {
+        gate_calibration::fit(&val_set, &raw)
+    } else {
+        let m = val_uncalibrated.stats().fused.mean;
+        CalibrationFit {
+            chosen: GateCalibration::IDENTITY,
+            before_mean_deg: m,
+            after_mean_deg: m,
+            identity_feasible: true,
+        }
+    };
+    let val = score(&val_set, &raw, &calibration.chosen);
+    let test = (!test_set.is_empty()).then(|| {
+        let m = GravCalModel::from_weights(&weights, &plain);
+        score(
+            &test_set,
+            &run_heads(&m, &test_set, &plain, 256),
+            &calibration.chosen,
+        )
+    });
+    let seconds_per_epoch =
+        history.iter().map(|h| h.seconds).sum::<f64>() / history.len().max(1) as f64;
+    let peak = peak_rss_mib();
+    writeln!(
+        log,
+        "best epoch {best_epoch}; gate calibration {:?} (val fused {:.2}° -> {:.2}°); {seconds_per_epoch:.2} s/epoch, peak memory {peak:.0} MiB",
+        calibration.chosen, calibration.before_mean_deg, calibration.after_mean_deg
+    )
+    .ok();
+    writeln!(
+        log,
+        "validation, uncalibrated gate, by prior error:\n{}",
+        crate::metrics::bins_table(&val_uncalibrated.bins())
+    )
+    .ok();
+    writeln!(
+        log,
+        "validation, calibrated gate, by prior error:\n{}",
+        crate::metrics::bins_table(&val.bins())
+    )
+    .ok();
+    Ok(TrainOutcome {
+        weights,
+        standardization,
+        calibration,
+        history,
+        initial_val_loss,
+        best_epoch,
+        val_uncalibrated,
+        val,
+        test,
+        summary,
+        seconds_per_epoch,
+        peak_rss_mib: peak,
+    })
+}

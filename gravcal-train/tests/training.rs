@@ -1,0 +1,142 @@
+//! Training on synthetic datasets: the loss goes down, the seed fixes the weights, int8 tracks
+//! f32 on a trained model, and a whole run writes a loadable model directory.
+
+use gravcal_host::dataset::{Dataset, Split};
+use gravcal_train::data::Frames;
+use gravcal_train::export::{calibration_samples, deployable_weights, int8_parity, load_model_dir};
+use gravcal_train::run::{RunArgs, run};
+use gravcal_train::train::{TrainConfig, train};
+
+fn cfg(epochs: usize, seed: u64, hidden: (usize, usize, usize)) -> TrainConfig {
+    TrainConfig {
+        epochs,
+        lr_heads: 1e-3,
+        seed,
+        hidden: Some(hidden),
+        ..TrainConfig::default()
+    }
+}
+
+#[test]
+fn short_run_lowers_validation_loss_and_is_deterministic() {
+    let dir = tempfile::tempdir().unwrap();
+    gravcal_train::synthetic::make_dataset(dir.path(), 10, 40, 64, 1).unwrap();
+    let ds = Dataset::open(dir.path(), None).unwrap();
+    let c = cfg(2, 7, (16, 32, 32));
+    let mut log = Vec::new();
+    let a = train(&ds, &c, &mut log).unwrap();
+    let last = a.history.last().unwrap();
+    assert!(
+        last.val_loss < a.initial_val_loss,
+        "val loss {} -> {}",
+        a.initial_val_loss,
+        last.val_loss
+    );
+    let b = train(&ds, &c, &mut Vec::new()).unwrap();
+    assert_eq!(a.weights.weights, b.weights.weights);
+    assert_eq!(a.weights.bias, b.weights.bias);
+    let d = train(&ds, &cfg(2, 8, (16, 32, 32)), &mut Vec::new()).unwrap();
+    assert_ne!(a.weights.weights, d.weights.weights);
+}
+
+#[test]
+fn int8_tracks_f32_on_a_trained_model() {
+    let dir = tempfile::tempdir().unwrap();
+    gravcal_train::synthetic::make_dataset(dir.path(), 10, 150, 512, 2).unwrap();
+    let ds = Dataset::open(dir.path(), None).unwrap();
+    let mut c = cfg(4, 3, (32, 128, 256));
+    c.calibrate_gate = false;
+    let out = train(&ds, &c, &mut Vec::new()).unwrap();
+    let w = deployable_weights(
+        &out.weights,
+        out.standardization.as_ref(),
+        &out.calibration.chosen,
+    );
+    let raw_train = Frames::from_dataset(&ds, &ds.split_indices(Split::Train)).unwrap();
+    let mut held = ds.split_indices(Split::Val);
+    held.extend(ds.split_indices(Split::Test));
+    let raw_held = Frames::from_dataset(&ds, &held).unwrap();
+    let scales = w
+        .calibrate(&calibration_samples(&raw_train, 512, 3))
+        .unwrap();
+    let fb = w.to_f32_blob().unwrap();
+    let qb = w.to_int8_blob(&scales).unwrap();
+    let p = int8_parity(&fb, &qb, &calibration_samples(&raw_held, usize::MAX, 0)).unwrap();
+    eprintln!("int8 vs f32 on {} held-out frames: {p:?}", p.n);
+    assert!(p.n == raw_held.len());
+    assert!(
+        p.mean_deg <= 0.2 && p.p99_deg <= 1.0 && p.mean_abs_dtau <= 0.02,
+        "{p:?}"
+    );
+    // The model learned something: far better than the prior on validation.
+    let st = out.val.stats();
+    assert!(st.fused.mean < st.prior.mean, "{st:?}");
+}
+
+#[test]
+fn a_run_writes_a_model_dir_that_loads_and_fine_tunes() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    gravcal_train::synthetic::make_dataset(&data, 8, 30, 48, 4).unwrap();
+    let out = dir.path().join("model");
+    let args = RunArgs {
+        dataset: data.clone(),
+        out: out.clone(),
+        init: None,
+        config: cfg(2, 1, (8, 16, 16)),
+        calibration_frames: 64,
+        command_line: "gravcal-train test".into(),
+        echo: false,
+    };
+    let m = run(&args).unwrap();
+    for f in [
+        "weights.safetensors",
+        "heads_f32.gchd",
+        "heads_int8.gchd",
+        "manifest.json",
+        "train_log.csv",
+        "train.log",
+        "curves.png",
+    ] {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+    assert_eq!(
+        m.data.train_frames + m.data.val_frames + m.data.test_frames,
+        240
+    );
+    let csv = std::fs::read_to_string(out.join("train_log.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 3);
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(json["backbone"]["id"], "synthetic");
+    assert_eq!(json["dims"]["features"], 48);
+    assert_eq!(
+        json["validation"]["by_prior_error"]
+            .as_array()
+            .unwrap()
+            .len(),
+        6
+    );
+    let loaded = load_model_dir(&out).unwrap();
+    assert_eq!(loaded.weights.dims.features, 48);
+
+    // Group II: start from it, 2 epochs on the first 50 training frames.
+    let ft = dir.path().join("ft");
+    let mut a2 = args.clone();
+    a2.out = ft.clone();
+    a2.init = Some(out.clone());
+    a2.config.finetune_frames = Some(50);
+    let m2 = run(&a2).unwrap();
+    assert_eq!(m2.data.train_frames, 50);
+    assert!(!m2.standardization_folded);
+    load_model_dir(&ft).unwrap();
+
+    // Broken inputs: typed errors naming the file.
+    std::fs::write(out.join("weights.safetensors"), b"junk").unwrap();
+    let e = load_model_dir(&out).unwrap_err().to_string();
+    assert!(e.contains("weights.safetensors"), "{e}");
+    let mut a3 = args.clone();
+    a3.dataset = dir.path().join("nope");
+    let e = run(&a3).unwrap_err().to_string();
+    assert!(e.contains("dataset.json"), "{e}");
+}
