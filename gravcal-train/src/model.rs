@@ -23,8 +23,9 @@ pub const DEFAULT_CORR_HIDDEN: usize = 128;
 /// Default image-head width `H_i`: the image-only regression is the hardest task of the three.
 pub const DEFAULT_IMG_HIDDEN: usize = 256;
 
-/// The default dimensions at feature width `c`. At `C = 1280` the int8 blob is 587 KiB (see
-/// the README): below the 700 KiB budget that leaves room for the firmware in 1 MiB of flash.
+/// The default dimensions at feature width `c`. At `C = 1280` the int8 blob is 598 600 bytes
+/// (585 KiB; see the README): below the 700 KiB budget that leaves room for the firmware in
+/// 1 MiB of flash.
 pub fn default_dims(c: usize) -> Dims {
     Dims {
         features: c,

@@ -22,7 +22,12 @@ fn angle_gradients_are_finite_at_0_and_180_degrees() {
         let v = ang.clone().into_scalar::<f32>();
         assert!((v - want).abs() < 1e-5, "{v} vs {want}");
         let grads = ang.sum().backward();
-        let g = x.grad(&grads).unwrap().into_data().try_to_vec::<f32>().unwrap();
+        let g = x
+            .grad(&grads)
+            .unwrap()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
         assert!(g.iter().all(|v| v.is_finite()), "{g:?}");
     }
     // And at 90° the angle and its gradient are the textbook ones.

@@ -164,3 +164,11 @@ fn folded_standardization_and_calibration_match_the_training_space_model() {
         &cal,
     );
 }
+
+#[test]
+fn default_int8_blob_fits_the_flash_budget() {
+    use gravcal_nostd::blob::Precision;
+    let d = gravcal_train::model::default_dims(1280);
+    assert_eq!(d.blob_len(Precision::Int8), 598_600);
+    assert!(d.blob_len(Precision::Int8) <= 700 * 1024);
+}
