@@ -6,6 +6,14 @@
 //! the same remap as the backbone's input but at 448×448 (LSD needs more pixels than 224),
 //! with the remap's ideal pinhole as its intrinsics. Latency: the remap and the backbone are
 //! timed on the first frames that have an image (single-threaded).
+//!
+//! The gate diagnostics bin the *magnitude* `|r|` of the paper's non-gravity ratio
+//! `r = ‖a‖/g − 1`: its bins (`< 0.05` … `> 0.50`) only make sense for how far the specific
+//! force is from 1 g, and free fall or a braking drone give `r < 0`.
+//!
+//! The gate diagnostics bin the *magnitude* `|r|` of the paper's non-gravity ratio
+//! `r = ‖a‖/g − 1`: its bins (`< 0.05` … `> 0.50`) only make sense for how far the specific
+//! force is from 1 g, and free fall or a braking drone give `r < 0`.
 use std::path::Path;
 use std::time::Instant;
 
@@ -124,7 +132,7 @@ pub fn evaluate(
                 &r.session,
                 r.gt(),
                 r.prior(),
-                r.nongravity_ratio,
+                r.nongravity_ratio.abs(),
             );
             fp.tau = Some(p32.tau);
             fp.fused = Some(p32.g_fused);
