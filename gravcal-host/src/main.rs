@@ -14,8 +14,10 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// The main job on built-in defaults: simulate, filter, score, calibrate.
+    /// The main job: the default model on a simulated recording of a scene it never saw.
     Demo(cli::demo::DemoArgs),
+    /// The IMU prior on built-in defaults: simulate, filter, score, calibrate.
+    DemoImu(cli::demo_imu::DemoArgs),
     /// Run the Mahony gravity prior over an IMU CSV (prints an error table if the file has a reference).
     Prior(cli::prior::PriorArgs),
     /// Choose filter gains on tuning trials and report them on held-out trials.
@@ -45,6 +47,7 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Demo(a) => cli::demo::run(&a),
+        Command::DemoImu(a) => cli::demo_imu::run(&a),
         Command::Prior(a) => cli::prior::run(&a),
         Command::TunePrior(a) => cli::prior::tune(&a),
         Command::SimulateImu(a) => cli::simulate::run(&a),

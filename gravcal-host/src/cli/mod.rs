@@ -1,6 +1,7 @@
 //! The subcommands of the `gravcal` binary, one file each.
 pub mod dataset;
 pub mod demo;
+pub mod demo_imu;
 pub mod eval;
 pub mod predict;
 pub mod prior;

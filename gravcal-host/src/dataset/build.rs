@@ -15,9 +15,9 @@
 //! recording that fails (unreadable, malformed, no IMU overlap, images of the wrong size) is
 //! reported with its reason in `failed.json` and skipped; the others go on. A session that is
 //! already finished in the output is not recomputed, so a killed build resumes. Splits are
-//! assigned per scene (a simulated recording's panorama, see
-//! [`crate::recording_sim::scene_of`]; a real recording is its own scene) when the index is
-//! written at the end.
+//! assigned per scene when the index is written at the end: a simulated recording's panorama
+//! ([`crate::recording_sim::scene_of`]), named as [`crate::panorama::scene_of`] names it so that
+//! copies of one scene from different sources share a split; a real recording is its own scene.
 use std::path::{Path, PathBuf};
 
 use gravcal_nostd::mahony::MahonySettings;
@@ -277,7 +277,7 @@ pub fn build(
     let sessions = list_sessions(&opts.out)?;
     let splits = assign_splits(
         &sessions,
-        &|s: &str| crate::recording_sim::scene_of(s),
+        &|s: &str| crate::panorama::scene_of(&crate::recording_sim::scene_of(s)),
         opts.split,
         opts.seed,
     );
