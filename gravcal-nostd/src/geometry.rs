@@ -52,9 +52,16 @@ pub fn try_normalize(v: &Vec3) -> Option<UnitVec3> {
 /// Angle between two vectors in radians, in `[0, π]`, computed as `atan2(|a×b|, a·b)`.
 ///
 /// Unlike `acos(a·b)` this keeps full precision near 0 and π and needs no clamping. Inputs need
-/// not be unit length. Returns NaN only if an input is non-finite.
+/// not be unit length: each is first scaled by its largest component, so huge finite vectors
+/// (1e30) do not overflow the cross product's norm. Returns NaN only if an input is
+/// non-finite; 0 if one is zero.
 pub fn angle_rad(a: &Vec3, b: &Vec3) -> f32 {
-    libm::atan2f(a.cross(b).norm(), a.dot(b))
+    let scaled = |v: &Vec3| {
+        let m = v.amax();
+        if m > 0.0 && m.is_finite() { v / m } else { *v }
+    };
+    let (a, b) = (scaled(a), scaled(b));
+    libm::atan2f(a.cross(&b).norm(), a.dot(&b))
 }
 
 /// Angle between two vectors in degrees, in `[0, 180]`. See [`angle_rad`].
@@ -142,7 +149,13 @@ pub fn matrix_to_quat(m: &Matrix3<f32>) -> Option<UnitQuaternion<f32>> {
     if err > 1e-3 || m.determinant() < 0.0 {
         return None;
     }
-    Some(UnitQuaternion::from_matrix(m))
+    // Closed form (Shepperd), then renormalized. nalgebra's iterative `from_matrix` starts at
+    // the identity and does not move for a rotation of exactly 180° (found by the property
+    // tests: `(w, x, y, z) = (0, 0, 1, 0)` came back as the identity).
+    let r = nalgebra::Rotation3::from_matrix_unchecked(*m);
+    let q = UnitQuaternion::from_rotation_matrix(&r).into_inner();
+    let n = q.norm();
+    (n.is_finite() && n > MIN_NORM).then(|| UnitQuaternion::new_unchecked(q / n))
 }
 
 /// The "up" direction (world +Z) expressed in the body frame of `q_body_to_world`: `Rᵀ e_z`.
@@ -212,6 +225,26 @@ mod tests {
         assert!((big.norm() - 1.0).abs() < 1e-6);
         let tiny = try_normalize(&Vector3::new(1e-10, 0.0, 0.0)).unwrap();
         assert!((tiny.x - 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn angle_of_huge_vectors_is_finite() {
+        // Regression (property tests): |a × b| overflowed f32 for 1e29-sized inputs → NaN.
+        let a = Vector3::new(9.979732, 0.0, -6.0261946);
+        let b = Vector3::new(4.870343e29, 0.0, 0.0);
+        let d = angle_deg(&a, &b);
+        assert!((d - 31.13).abs() < 0.01, "{d}");
+        assert_eq!(angle_deg(&a, &Vector3::zeros()), 0.0);
+        assert!(angle_deg(&a, &Vector3::new(f32::NAN, 0.0, 0.0)).is_nan());
+    }
+
+    #[test]
+    fn half_turn_matrix_gives_a_half_turn_quaternion() {
+        // Regression (property tests): the iterative solver returned the identity for 180°.
+        let q = quat_from_wxyz(0.0, 0.0, 2.3103967, 0.0).unwrap();
+        let q2 = matrix_to_quat(&quat_to_matrix(&q)).unwrap();
+        assert!(q.angle_to(&q2) < 1e-4, "{}", q.angle_to(&q2));
+        assert!((q2.angle() - core::f32::consts::PI).abs() < 1e-4);
     }
 
     #[test]
