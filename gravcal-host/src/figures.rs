@@ -1,5 +1,6 @@
-//! PNG figures of an evaluation: mean error per tilt bin per method (the paper's Figure 4)
-//! and the gate τ against the IMU prior error.
+//! PNG figures: of an evaluation, mean error per tilt bin per method (the paper's Figure 4)
+//! and the gate τ against the IMU prior error; of a dataset, the distribution of gravity
+//! directions on the sphere with tilt and prior-error histograms (the paper's Figure 3).
 //!
 //! Shapes are drawn with plotters' bitmap backend. Text is not drawn by plotters (its font
 //! path needs TrueType fonts from the system); it comes from the public-domain 8×8 bitmap
@@ -332,6 +333,236 @@ pub fn tau_vs_prior_error_chart(
     })
 }
 
+/// PNG bytes of `img`.
+pub fn encode_png(img: &image::RgbImage) -> Result<Vec<u8>, FigureError> {
+    let mut out = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
+        .map_err(draw_err)?;
+    Ok(out)
+}
+
+/// Five-stop approximation of the viridis colour map, `t` in [0, 1].
+fn viridis(t: f64) -> RGBColor {
+    const STOPS: [[f64; 3]; 5] = [
+        [68.0, 1.0, 84.0],
+        [59.0, 82.0, 139.0],
+        [33.0, 145.0, 140.0],
+        [94.0, 201.0, 98.0],
+        [253.0, 231.0, 37.0],
+    ];
+    let x = t.clamp(0.0, 1.0) * 4.0;
+    let i = (x.floor() as usize).min(3);
+    let f = x - i as f64;
+    let c = |k: usize| (STOPS[i][k] + f * (STOPS[i + 1][k] - STOPS[i][k])).round() as u8;
+    RGBColor(c(0), c(1), c(2))
+}
+
+/// Position on the Lambert azimuthal equal-area disc of radius 1 centred on the upright
+/// gravity `+Y` (the camera convention of DESIGN.md): radius `sin(tilt/2)`, so equal areas
+/// of the sphere get equal areas of the disc and cell counts read as densities. Camera `+X`
+/// points right, camera `+Z` (forward) points up. `None` for a non-finite or zero vector.
+pub fn equal_area_disc(g: [f64; 3]) -> Option<(f64, f64)> {
+    let n = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+    if !(n.is_finite() && n > 0.0) {
+        return None;
+    }
+    let tilt = (g[1] / n).clamp(-1.0, 1.0).acos();
+    let rho = (0.5 * tilt).sin();
+    let h = (g[0] * g[0] + g[2] * g[2]).sqrt();
+    if h <= 1e-12 * n {
+        // Straight up or straight down: the centre, or (any point of) the rim.
+        return Some(if g[1] > 0.0 { (0.0, 0.0) } else { (rho, 0.0) });
+    }
+    Some((rho * g[0] / h, rho * g[2] / h))
+}
+
+/// Counts of `values` in the bins between consecutive `edges`; values past the last edge
+/// fall into the last bin, non-finite values are skipped.
+fn bin_counts(values: &[f64], edges: &[f64]) -> Vec<usize> {
+    let mut counts = vec![0usize; edges.len().saturating_sub(1)];
+    if counts.is_empty() {
+        return counts;
+    }
+    for &v in values.iter().filter(|v| v.is_finite()) {
+        let k = edges[1..]
+            .iter()
+            .position(|&hi| v < hi)
+            .unwrap_or(counts.len() - 1);
+        counts[k] += 1;
+    }
+    counts
+}
+
+/// One histogram panel on `area`; returns its labels.
+fn histogram_panel(
+    area: &DrawingArea<BitMapBackend<'_>, Shift>,
+    values: &[f64],
+    edges: &[f64],
+    title: &str,
+    last_open: bool,
+) -> Result<Vec<Label>, FigureError> {
+    let counts = bin_counts(values, edges);
+    let n = values.iter().filter(|v| v.is_finite()).count().max(1) as f64;
+    let fractions: Vec<f64> = counts.iter().map(|&c| 100.0 * c as f64 / n).collect();
+    let ymax = fractions.iter().copied().fold(1.0f64, f64::max) * 1.1;
+    let (x0, x1) = (edges[0], edges[edges.len() - 1]);
+    let mut chart = ChartBuilder::on(area)
+        .margin_top(50)
+        .margin_bottom(50)
+        .margin_left(55)
+        .margin_right(20)
+        .build_cartesian_2d(x0..x1, 0f64..ymax)
+        .map_err(draw_err)?;
+    let mut labels = Vec::new();
+    let (ax, _) = area.get_base_pixel();
+    let (aw, _) = area.dim_in_pixel();
+    labels.push(Label::centred(ax + aw as i32 / 2, 14, title, 1));
+    let grid = RGBColor(225, 225, 225);
+    let yt = ticks(ymax / 1.1);
+    for &t in &yt {
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                vec![(x0, t), (x1, t)],
+                grid.stroke_width(1),
+            )))
+            .map_err(draw_err)?;
+        let (px, py) = chart.backend_coord(&(x0, t));
+        labels.push(Label::right(px - 6, py - 4, tick_label(t, &yt), 1));
+    }
+    let bar = RGBColor(0, 114, 178);
+    for (k, &f) in fractions.iter().enumerate() {
+        chart
+            .draw_series(std::iter::once(Rectangle::new(
+                [(edges[k], 0.0), (edges[k + 1], f)],
+                bar.filled(),
+            )))
+            .map_err(draw_err)?;
+    }
+    let xt = ticks(x1 - x0);
+    for &t in &xt {
+        let v = x0 + t;
+        let (px, py) = chart.backend_coord(&(v, 0.0));
+        let mut text = tick_label(v, &xt);
+        if last_open && (v - x1).abs() < 1e-9 {
+            text.push('+');
+        }
+        labels.push(Label::centred(px, py + 8, text, 1));
+    }
+    chart
+        .draw_series(std::iter::once(PathElement::new(
+            vec![(x0, ymax), (x0, 0.0), (x1, 0.0)],
+            BLACK.stroke_width(1),
+        )))
+        .map_err(draw_err)?;
+    let (px, py) = chart.backend_coord(&(x0, ymax));
+    labels.push(Label::new(px - 40, py - 16, "% of frames", 1));
+    Ok(labels)
+}
+
+/// The paper's Figure 3 for a dataset: ground-truth gravity directions in the camera frame as
+/// a density on an equal-area disc of the sphere (centre: upright camera; rings every 30° of
+/// tilt; rim: upside down), beside histograms of the tilt and of the IMU prior error.
+/// `gravity` are camera-frame gravity vectors, `prior_err_deg` one error per frame.
+pub fn gravity_distribution_chart(
+    gravity: &[[f64; 3]],
+    prior_err_deg: &[f64],
+) -> Result<image::RgbImage, FigureError> {
+    let (w, h) = (1280u32, 470u32);
+    let tilts: Vec<f64> = gravity
+        .iter()
+        .filter_map(|g| {
+            let n = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+            (n.is_finite() && n > 0.0).then(|| (g[1] / n).clamp(-1.0, 1.0).acos().to_degrees())
+        })
+        .collect();
+    canvas(w, h, |root| {
+        let (disc_area, rest) = root.split_horizontally(460);
+        let (tilt_area, err_area) = rest.split_horizontally(410);
+        let mut labels = vec![Label::centred(
+            230,
+            14,
+            format!("Gravity directions ({} frames)", gravity.len()),
+            1,
+        )];
+        // Density of the disc in square cells.
+        const CELLS: usize = 48;
+        let (cx, cy, r) = (230i32, 250i32, 190i32);
+        let mut counts = vec![0u32; CELLS * CELLS];
+        for p in gravity.iter().filter_map(|g| equal_area_disc(*g)) {
+            let i = (((p.0 + 1.0) * 0.5 * CELLS as f64) as usize).min(CELLS - 1);
+            let j = (((1.0 - p.1) * 0.5 * CELLS as f64) as usize).min(CELLS - 1);
+            counts[j * CELLS + i] += 1;
+        }
+        let max = counts.iter().copied().max().unwrap_or(0).max(1) as f64;
+        let cell = 2.0 * r as f64 / CELLS as f64;
+        for j in 0..CELLS {
+            for i in 0..CELLS {
+                // Cells whose centre lies on the disc.
+                let u = (i as f64 + 0.5) / CELLS as f64 * 2.0 - 1.0;
+                let v = 1.0 - (j as f64 + 0.5) / CELLS as f64 * 2.0;
+                if u * u + v * v > 1.0 {
+                    continue;
+                }
+                let c = counts[j * CELLS + i];
+                let colour = if c == 0 {
+                    RGBColor(240, 240, 245)
+                } else {
+                    viridis((c as f64 / max).sqrt())
+                };
+                let x0 = cx - r + (i as f64 * cell).round() as i32;
+                let y0 = cy - r + (j as f64 * cell).round() as i32;
+                let x1 = cx - r + ((i + 1) as f64 * cell).round() as i32;
+                let y1 = cy - r + ((j + 1) as f64 * cell).round() as i32;
+                disc_area
+                    .draw(&Rectangle::new([(x0, y0), (x1, y1)], colour.filled()))
+                    .map_err(draw_err)?;
+            }
+        }
+        // Tilt rings.
+        for tilt in [30.0f64, 60.0, 90.0, 120.0, 150.0, 180.0] {
+            let rr = (r as f64 * (0.5 * tilt.to_radians()).sin()).round() as i32;
+            disc_area
+                .draw(&Circle::new(
+                    (cx, cy),
+                    rr,
+                    RGBColor(120, 120, 120).stroke_width(1),
+                ))
+                .map_err(draw_err)?;
+            labels.push(Label::new(cx + 3, cy - rr + 2, format!("{tilt:.0}"), 1));
+        }
+        labels.push(Label::centred(
+            cx,
+            cy + r + 14,
+            "+X right, +Z (forward) up",
+            1,
+        ));
+        labels.push(Label::centred(
+            cx,
+            cy + r + 28,
+            "centre: upright; rings: tilt (deg), equal area",
+            1,
+        ));
+        labels.push(Label::centred(cx, 32, "density, sqrt scale", 1));
+        let edges_tilt: Vec<f64> = (0..=18).map(|k| 10.0 * k as f64).collect();
+        labels.extend(histogram_panel(
+            &tilt_area,
+            &tilts,
+            &edges_tilt,
+            "Tilt (deg)",
+            false,
+        )?);
+        let edges_err: Vec<f64> = (0..=18).map(|k| 5.0 * k as f64).collect();
+        labels.extend(histogram_panel(
+            &err_area,
+            prior_err_deg,
+            &edges_err,
+            "IMU prior error (deg)",
+            true,
+        )?);
+        Ok(labels)
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -357,5 +588,35 @@ mod tests {
         assert_eq!(tick_label(20.0, &[0.0, 10.0]), "20");
         assert_eq!(tick_label(0.5, &[0.0, 0.25]), "0.50");
         assert_eq!(ticks(47.0), [0.0, 10.0, 20.0, 30.0, 40.0]);
+    }
+
+    #[test]
+    fn equal_area_disc_maps_tilt_to_radius() {
+        let (x, y) = equal_area_disc([0.0, 1.0, 0.0]).unwrap();
+        assert!(x.abs() < 1e-12 && y.abs() < 1e-12);
+        let (x, y) = equal_area_disc([1.0, 0.0, 0.0]).unwrap();
+        assert!((x - (45f64.to_radians()).sin()).abs() < 1e-12 && y.abs() < 1e-12);
+        let (x, y) = equal_area_disc([0.0, -2.0, 0.0]).unwrap();
+        assert!(((x * x + y * y).sqrt() - 1.0).abs() < 1e-12);
+        let (_, y) = equal_area_disc([0.0, 0.0, 3.0]).unwrap();
+        assert!(y > 0.7);
+        assert_eq!(equal_area_disc([f64::NAN, 0.0, 1.0]), None);
+        assert_eq!(equal_area_disc([0.0; 3]), None);
+    }
+
+    #[test]
+    fn gravity_figure_has_density_where_the_frames_are() {
+        // All frames upright: the centre cell is the brightest; the rim stays empty.
+        let g = vec![[0.01, 1.0, 0.0]; 50];
+        let img = gravity_distribution_chart(&g, &[3.0; 50]).unwrap();
+        assert_eq!(img.dimensions(), (1280, 470));
+        let centre = img.get_pixel(233, 253).0;
+        assert_eq!(centre, [253, 231, 37], "brightest colour at the centre");
+        let rim = img.get_pixel(230 + 185, 250).0;
+        assert_eq!(rim, [240, 240, 245], "no frame upside down");
+        // Empty input and NaN vectors draw too.
+        gravity_distribution_chart(&[], &[]).unwrap();
+        gravity_distribution_chart(&[[f64::NAN; 3]], &[f64::NAN]).unwrap();
+        assert!(encode_png(&img).unwrap().starts_with(b"\x89PNG"));
     }
 }

@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use crate::eval_metrics::{
     FramePrediction, GateBin, Latency, Method, MethodMetrics, Metrics, MetricsError,
 };
-use crate::figures::{FigureError, tau_vs_prior_error_chart, tilt_bin_chart};
+use crate::figures::{FigureError, encode_png, tau_vs_prior_error_chart, tilt_bin_chart};
 
 /// Header of `predictions.csv`.
 pub const PREDICTIONS_HEADER: [&str; 27] = [
@@ -123,13 +123,6 @@ pub fn write_report(
             .map_err(io_at(&path))?;
     }
     Ok(metrics)
-}
-
-fn encode_png(img: &image::RgbImage) -> Result<Vec<u8>, FigureError> {
-    let mut out = Vec::new();
-    img.write_to(&mut io::Cursor::new(&mut out), image::ImageFormat::Png)
-        .map_err(|e| FigureError(e.to_string()))?;
-    Ok(out)
 }
 
 /// Writes `frames` as CSV with [`PREDICTIONS_HEADER`]; empty cells where a value is `None`.

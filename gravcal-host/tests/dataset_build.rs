@@ -127,6 +127,9 @@ fn simulate_build_summarize_resume() {
             .map(|b| b["fraction"].as_f64().unwrap())
             .sum();
         assert!((tilt_total - 1.0).abs() < 1e-9);
+        // The Figure-3 picture: a PNG that decodes at its drawn size.
+        let fig = image::open(ds.join("gravity_distribution.png")).unwrap();
+        assert_eq!((fig.width(), fig.height()), (1280, 470));
 
         // Resume: nothing recomputed; a session whose features were lost is rebuilt.
         let again = build(&opts, &backbone, &mut |_, _, _| {}).unwrap();

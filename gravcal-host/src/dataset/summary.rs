@@ -147,10 +147,21 @@ pub fn summarize(rows: &[FrameRow]) -> Summary {
     }
 }
 
-/// Writes `summary.json` for `rows`.
+/// File name of the dataset's figure (gravity directions, tilt and prior-error histograms).
+pub const GRAVITY_FIGURE_PNG: &str = "gravity_distribution.png";
+
+/// Writes `summary.json` and [`GRAVITY_FIGURE_PNG`] for `rows` (each atomically).
 pub fn write_summary(dataset: &Path, rows: &[FrameRow]) -> Result<Summary, DatasetError> {
     let s = summarize(rows);
+    let png_path = dataset.join(GRAVITY_FIGURE_PNG);
+    let gravity: Vec<[f64; 3]> = rows.iter().map(|r| r.gt()).collect();
+    let errs: Vec<f64> = rows.iter().map(|r| r.prior_err_deg).collect();
+    let png = crate::figures::gravity_distribution_chart(&gravity, &errs)
+        .and_then(|img| crate::figures::encode_png(&img))
+        .map_err(|e| DatasetError::invalid(&png_path, e.to_string()))?;
     write_json(&dataset.join("summary.json"), &s)?;
+    crate::atomic::write_atomic(&png_path, |w| std::io::Write::write_all(w, &png))
+        .map_err(|e| DatasetError::io(&png_path, e))?;
     Ok(s)
 }
 
