@@ -141,6 +141,9 @@ pub struct RecordingSpec {
     pub duration_s: Option<f64>,
     /// Sub-pixel rays per axis (antialiasing).
     pub supersample: u32,
+    /// Stray layout only: store the frames as `rgb.mp4` (HEVC, through ffmpeg) as the app
+    /// does, instead of an `rgb/` folder of JPEGs.
+    pub video: bool,
 }
 
 impl Default for RecordingSpec {
@@ -155,6 +158,7 @@ impl Default for RecordingSpec {
             imu_rate_hz: None,
             duration_s: None,
             supersample: 2,
+            video: false,
         }
     }
 }
@@ -173,6 +177,9 @@ pub enum RecordingSimError {
         /// The cause.
         source: std::io::Error,
     },
+    /// Encoding `rgb.mp4` failed.
+    #[error(transparent)]
+    Video(#[from] crate::recording::video::VideoError),
 }
 
 /// What was written.
@@ -201,6 +208,12 @@ impl RecordingSpec {
         }
         if !(1..=8).contains(&self.supersample) {
             return bad("supersample must be 1-8");
+        }
+        if self.video && self.format != Format::Stray {
+            return bad("--video is for the Stray layout (EuRoC stores PNG frames)");
+        }
+        if self.video && (self.width % 2 != 0 || self.height % 2 != 0) {
+            return bad("--video needs an even width and height (HEVC 4:2:0)");
         }
         let mut cfg = self.preset.session(0);
         for (v, name, lo, hi) in [
@@ -305,9 +318,22 @@ pub fn simulate_recording(
         let path = path.to_path_buf();
         move |source| RecordingSimError::Io { path, source }
     };
-    let img_dir = match spec.format {
-        Format::Stray => root.join("rgb"),
-        Format::Euroc => root.join("mav0/cam0/data"),
+    // With `video`, JPEG frames go to a scratch folder that becomes rgb.mp4.
+    let scratch = if spec.video {
+        std::fs::create_dir_all(root).map_err(io(root))?;
+        Some(
+            tempfile::Builder::new()
+                .prefix(".rgb-frames-")
+                .tempdir_in(root)
+                .map_err(io(root))?,
+        )
+    } else {
+        None
+    };
+    let img_dir = match (spec.format, &scratch) {
+        (Format::Stray, Some(dir)) => dir.path().to_path_buf(),
+        (Format::Stray, None) => root.join("rgb"),
+        (Format::Euroc, _) => root.join("mav0/cam0/data"),
     };
     std::fs::create_dir_all(&img_dir).map_err(io(&img_dir))?;
     for (i, &k) in picks.iter().enumerate() {
@@ -344,6 +370,14 @@ pub fn simulate_recording(
             }
         }
     }
+
+    if let Some(dir) = &scratch {
+        let jpgs: Vec<std::path::PathBuf> = (0..picks.len())
+            .map(|i| dir.path().join(format!("{i:06}.jpg")))
+            .collect();
+        crate::recording::video::encode_frames(&jpgs, cfg.fps, &root.join("rgb.mp4"))?;
+    }
+    drop(scratch);
 
     match spec.format {
         Format::Stray => {

@@ -325,6 +325,7 @@ fn accelerometer_in_g_with_ios_sign_reads_like_specific_force() {
     let opts = StrayOptions {
         pose_frame: PoseFrame::Arkit,
         accel_sign: AccelSign::Acceleration,
+        ..StrayOptions::default()
     };
     let rec = stray::read_with(&dir, &opts).unwrap();
     for (row, s) in rec.imu.rows.iter().zip(&session.samples) {

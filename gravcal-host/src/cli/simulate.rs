@@ -152,6 +152,10 @@ pub struct SimulateArgs {
     /// Sub-pixel rays per axis (antialiasing).
     #[arg(long, default_value_t = 2)]
     pub supersample: u32,
+    /// Stray layout: write the frames as `rgb.mp4` (HEVC, needs the ffmpeg program) as the
+    /// app does, instead of an `rgb/` folder of JPEGs.
+    #[arg(long)]
+    pub video: bool,
 }
 
 /// Recording layouts.
@@ -192,6 +196,7 @@ pub fn run_simulate(args: &SimulateArgs) -> Result<(), String> {
         imu_rate_hz: args.imu_rate,
         duration_s: args.duration,
         supersample: args.supersample,
+        video: args.video,
     };
     let bar = indicatif::ProgressBar::new(args.sessions as u64);
     bar.set_style(

@@ -10,6 +10,7 @@
 //!   clock as the frames (seconds).
 pub mod euroc;
 pub mod stray;
+pub mod video;
 
 use std::path::PathBuf;
 
@@ -142,6 +143,9 @@ pub enum RecordingError {
         /// Image files.
         images: usize,
     },
+    /// `rgb.mp4` could not be decoded.
+    #[error(transparent)]
+    Video(#[from] video::VideoError),
     /// The recording has no usable frame.
     #[error("{path}: no frames")]
     NoFrames {

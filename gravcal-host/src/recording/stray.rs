@@ -5,7 +5,8 @@
 //! odometry.csv       timestamp, frame, x, y, z, qx, qy, qz, qw   (s, -, m, camera → world rotation)
 //! imu.csv            timestamp, a_x, a_y, a_z, alpha_x, alpha_y, alpha_z
 //! camera_matrix.csv  3 × 3 intrinsics, comma-separated
-//! rgb/               000000.png … (or rgb.mp4; frames are what this reader lists)
+//! rgb/               000000.png … (or rgb.mp4, the app's HEVC video, decoded by ffmpeg: see
+//!                    [`super::video`]; an rgb/ folder wins when both exist)
 //! ```
 //! World: ARKit's Y-up. The pose's camera frame is a reader option ([`PoseFrame`]), ARKit's
 //! (X right, Y up, Z backward) by default.
@@ -35,12 +36,14 @@ pub enum AccelSign {
 }
 
 /// Reader options.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct StrayOptions {
     /// Camera frame of the pose quaternions.
     pub pose_frame: PoseFrame,
     /// Sign of the accelerometer columns.
     pub accel_sign: AccelSign,
+    /// Where `rgb.mp4` is decoded to (`None`: [`super::video::default_cache_dir`]).
+    pub video_cache: Option<PathBuf>,
 }
 
 const IMU_COLUMNS: [&str; 7] = [
@@ -113,7 +116,8 @@ pub fn read_with(root: &Path, opts: &StrayOptions) -> Result<Recording, Recordin
         &[],
     )?;
     let rgb = root.join("rgb");
-    if rgb.is_dir() {
+    let video = root.join("rgb.mp4");
+    let images = if rgb.is_dir() {
         let mut images: Vec<PathBuf> = std::fs::read_dir(&rgb)
             .map_err(|e| RecordingError::io(&rgb, e))?
             .filter_map(|e| e.ok().map(|e| e.path()))
@@ -123,9 +127,21 @@ pub fn read_with(root: &Path, opts: &StrayOptions) -> Result<Recording, Recordin
             })
             .collect();
         images.sort();
+        Some((rgb, images))
+    } else if video.is_file() {
+        let cache = match &opts.video_cache {
+            Some(c) => c.clone(),
+            None => super::video::default_cache_dir()?,
+        };
+        let images = super::video::decode_frames(&video, &cache)?;
+        Some((video, images))
+    } else {
+        None
+    };
+    if let Some((source, images)) = images {
         if images.len() != frames.len() {
             return Err(RecordingError::FrameCountMismatch {
-                path: rgb,
+                path: source,
                 poses: frames.len(),
                 images: images.len(),
             });
