@@ -28,3 +28,95 @@ where
     tmp.persist(path).map_err(|e| E::from(e.error))?;
     Ok(())
 }
+
+/// Replaces the directory `dir` as a whole: `fill` writes the new contents into a hidden
+/// staging directory beside it (`.NAME.staging-*`), which is synced and then swapped in, so
+/// a reader sees the old directory, no directory, or the complete new one — never a mix of
+/// old and new files. Staging and old copies left by a killed process are removed first
+/// (two processes replacing the same directory at once are not supported).
+pub fn replace_dir<T, E, F>(dir: &Path, fill: F) -> Result<T, E>
+where
+    E: From<io::Error>,
+    F: FnOnce(&Path) -> Result<T, E>,
+{
+    let parent = match dir.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => std::path::PathBuf::from("."),
+    };
+    let name = dir
+        .file_name()
+        .ok_or_else(|| io::Error::other(format!("{}: not a directory name", dir.display())))?
+        .to_string_lossy()
+        .into_owned();
+    std::fs::create_dir_all(&parent)?;
+    let staging_prefix = format!(".{name}.staging-");
+    let old_prefix = format!(".{name}.old-");
+    for entry in std::fs::read_dir(&parent)?.flatten() {
+        let n = entry.file_name().to_string_lossy().into_owned();
+        if n.starts_with(&staging_prefix) || n.starts_with(&old_prefix) {
+            let _ = std::fs::remove_dir_all(entry.path());
+        }
+    }
+    let staging = tempfile::Builder::new()
+        .prefix(&staging_prefix)
+        .tempdir_in(&parent)?;
+    let out = fill(staging.path())?;
+    for entry in std::fs::read_dir(staging.path())?.flatten() {
+        if entry.file_type().is_ok_and(|t| t.is_file()) {
+            std::fs::File::open(entry.path())?.sync_all()?;
+        }
+    }
+    let staging = staging.keep();
+    if dir.exists() {
+        let old = tempfile::Builder::new()
+            .prefix(&old_prefix)
+            .tempdir_in(&parent)?
+            .keep();
+        // `rename` onto an existing empty directory replaces it.
+        std::fs::rename(dir, &old)?;
+        std::fs::rename(&staging, dir)?;
+        let _ = std::fs::remove_dir_all(&old);
+    } else {
+        std::fs::rename(&staging, dir)?;
+    }
+    if let Ok(d) = std::fs::File::open(&parent) {
+        let _ = d.sync_all();
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn replace_dir_swaps_whole_directories() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("model");
+        replace_dir(&dir, |d| {
+            std::fs::write(d.join("a"), "1")?;
+            std::fs::write(d.join("b"), "1")
+        })
+        .unwrap();
+        assert_eq!(std::fs::read_to_string(dir.join("a")).unwrap(), "1");
+        // A failing fill leaves the old directory untouched.
+        let err: Result<(), io::Error> = replace_dir(&dir, |d| {
+            std::fs::write(d.join("a"), "2")?;
+            Err(io::Error::other("boom"))
+        });
+        assert!(err.is_err());
+        assert_eq!(std::fs::read_to_string(dir.join("a")).unwrap(), "1");
+        // A new version replaces every file; files it does not write are gone.
+        replace_dir(&dir, |d| std::fs::write(d.join("a"), "3")).unwrap();
+        assert_eq!(std::fs::read_to_string(dir.join("a")).unwrap(), "3");
+        assert!(!dir.join("b").exists());
+        // Leftovers of a killed run beside it are cleaned up; nothing else is left.
+        std::fs::create_dir(tmp.path().join(".model.staging-dead")).unwrap();
+        replace_dir(&dir, |d| std::fs::write(d.join("a"), "4")).unwrap();
+        let names: Vec<String> = std::fs::read_dir(tmp.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(names, vec!["model".to_string()]);
+    }
+}

@@ -60,3 +60,13 @@ impl TrainError {
         }
     }
 }
+
+/// An I/O error without a path yet (the caller names the file, see `write_model_dir`).
+impl From<std::io::Error> for TrainError {
+    fn from(source: std::io::Error) -> Self {
+        TrainError::Io {
+            path: PathBuf::new(),
+            source,
+        }
+    }
+}

@@ -417,7 +417,41 @@ pub fn write_model_dir(
     command_line: &str,
     log_text: &str,
 ) -> Result<Manifest, TrainError> {
-    std::fs::create_dir_all(dir).map_err(|e| TrainError::io(dir, e))?;
+    // All files or none: a run killed while exporting never leaves new blobs beside an old
+    // manifest (see `replace_dir`).
+    gravcal_host::atomic::replace_dir(dir, |staging| {
+        write_model_files(
+            staging,
+            outcome,
+            cfg,
+            meta,
+            raw_train,
+            raw_val,
+            calibration_frames,
+            command_line,
+            log_text,
+        )
+    })
+    .map_err(|e: TrainError| match e {
+        TrainError::Io { path, source } if path.as_os_str().is_empty() => {
+            TrainError::io(dir, source)
+        }
+        other => other,
+    })
+}
+
+#[allow(clippy::too_many_arguments)]
+fn write_model_files(
+    dir: &Path,
+    outcome: &TrainOutcome,
+    cfg: &TrainConfig,
+    meta: &DatasetMeta,
+    raw_train: &Frames,
+    raw_val: &Frames,
+    calibration_frames: usize,
+    command_line: &str,
+    log_text: &str,
+) -> Result<Manifest, TrainError> {
     let w = deployable_weights(
         &outcome.weights,
         outcome.standardization.as_ref(),
