@@ -60,6 +60,14 @@ pub enum ImuCsvError {
         /// The repeated column.
         column: String,
     },
+    /// The file has no header line at all.
+    #[error("{path}: empty file (expected a header line with the columns {expected})")]
+    Empty {
+        /// The file.
+        path: PathBuf,
+        /// The required columns.
+        expected: String,
+    },
     /// No row survived the row policy.
     #[error("{path}: no valid sample rows ({skipped})")]
     NoRows {
@@ -229,6 +237,12 @@ pub fn read_imu_csv_with(
         .iter()
         .map(normalize_column)
         .collect();
+    if header.iter().all(|h| h.is_empty()) {
+        return Err(ImuCsvError::Empty {
+            path: path.to_path_buf(),
+            expected: layout.columns.join(","),
+        });
+    }
     for (i, name) in header.iter().enumerate() {
         if header[..i].contains(name) && !name.is_empty() {
             return Err(ImuCsvError::DuplicateColumn {
@@ -425,7 +439,7 @@ mod tests {
     #[test]
     fn empty_ragged_and_duplicate_files_are_errors() {
         let e = read_imu_csv(file("").path(), &[], &[]).unwrap_err();
-        assert!(matches!(e, ImuCsvError::MissingColumn { .. }), "{e}");
+        assert!(matches!(e, ImuCsvError::Empty { .. }), "{e}");
         let h = "t_s,gyr_x,gyr_y,gyr_z,acc_x,acc_y,acc_z\n";
         let e = read_imu_csv(file(h).path(), &[], &[]).unwrap_err();
         assert!(matches!(e, ImuCsvError::NoRows { .. }), "{e}");

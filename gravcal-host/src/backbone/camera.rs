@@ -63,6 +63,24 @@ pub enum CameraError {
     Io { path: String, message: String },
     #[error("cannot unproject pixel ({u}, {v}): the distortion does not invert there")]
     Unproject { u: f64, v: f64 },
+    /// What was wrong with the camera read from a file, and which file.
+    #[error("{path}: {source}")]
+    InFile {
+        path: String,
+        source: Box<CameraError>,
+    },
+}
+
+impl CameraError {
+    fn in_file(self, path: &Path) -> Self {
+        match self {
+            e @ (CameraError::Io { .. } | CameraError::InFile { .. }) => e,
+            e => CameraError::InFile {
+                path: path.display().to_string(),
+                source: Box::new(e),
+            },
+        }
+    }
 }
 
 impl Camera {
@@ -372,7 +390,7 @@ impl Camera {
 
     /// Reads [`Camera::from_sensor_yaml`] from a file.
     pub fn from_sensor_yaml_file(path: &Path) -> Result<Self, CameraError> {
-        Self::from_sensor_yaml(&read(path)?)
+        Self::from_sensor_yaml(&read(path)?).map_err(|e| e.in_file(path))
     }
 
     /// Reads [`Camera::from_intrinsics_csv`] from a file.
@@ -381,7 +399,7 @@ impl Camera {
         width: usize,
         height: usize,
     ) -> Result<Self, CameraError> {
-        Self::from_intrinsics_csv(&read(path)?, width, height)
+        Self::from_intrinsics_csv(&read(path)?, width, height).map_err(|e| e.in_file(path))
     }
 }
 

@@ -112,7 +112,7 @@ fn recording_camera(rec: &Recording, width: usize, height: usize) -> Result<Came
         Format::Stray => Camera::from_intrinsics_csv_file(file, width, height),
         Format::Euroc => Camera::from_sensor_yaml_file(file),
     }
-    .map_err(|e| format!("{}: {e}", file.display()))?;
+    .map_err(|e| e.to_string())?;
     if (cam.width, cam.height) != (width, height) {
         return Err(format!(
             "{}: camera is {}×{} but the images are {width}×{height}",
