@@ -222,7 +222,22 @@ pub fn read_imu_csv_with(
     required_extra: &[&str],
     optional_extra: &[&str],
 ) -> Result<ImuTable, ImuCsvError> {
-    let mut rdr = open(path)?;
+    let f = std::fs::File::open(path).map_err(|e| ImuCsvError::Io {
+        path: path.to_path_buf(),
+        source: e,
+    })?;
+    parse_imu_csv(f, path, layout, required_extra, optional_extra)
+}
+
+/// [`read_imu_csv_with`] on any reader; `path` only names the source in errors.
+pub fn parse_imu_csv<R: std::io::Read>(
+    input: R,
+    path: &Path,
+    layout: &ImuLayout,
+    required_extra: &[&str],
+    optional_extra: &[&str],
+) -> Result<ImuTable, ImuCsvError> {
+    let mut rdr = csv_reader(input);
     let header: Vec<String> = rdr
         .headers()
         .map_err(|e| csv_err(path, e))?
@@ -329,10 +344,14 @@ fn open(path: &Path) -> Result<csv::Reader<std::fs::File>, ImuCsvError> {
         path: path.to_path_buf(),
         source: e,
     })?;
-    Ok(csv::ReaderBuilder::new()
+    Ok(csv_reader(f))
+}
+
+fn csv_reader<R: std::io::Read>(input: R) -> csv::Reader<R> {
+    csv::ReaderBuilder::new()
         .has_headers(true)
         .flexible(false)
-        .from_reader(f))
+        .from_reader(input)
 }
 
 fn csv_err(path: &Path, e: csv::Error) -> ImuCsvError {

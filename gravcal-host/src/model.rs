@@ -76,14 +76,25 @@ fn read(path: &Path) -> Result<Vec<u8>, ModelError> {
 impl Model {
     /// Loads and validates `dir` (both blobs parse, agree on dimensions, manifest is JSON).
     pub fn load(dir: &Path) -> Result<Self, ModelError> {
+        let manifest = read(&dir.join(MANIFEST))?;
+        let f32_blob = read(&dir.join(HEADS_F32))?;
+        let int8_blob = read(&dir.join(HEADS_INT8))?;
+        Self::from_bytes(dir, &manifest, f32_blob, int8_blob)
+    }
+
+    /// [`Model::load`] on the files' bytes; `dir` names the folder in errors.
+    pub fn from_bytes(
+        dir: &Path,
+        manifest: &[u8],
+        f32_blob: Vec<u8>,
+        int8_blob: Vec<u8>,
+    ) -> Result<Self, ModelError> {
         let mpath = dir.join(MANIFEST);
         let manifest: serde_json::Value =
-            serde_json::from_slice(&read(&mpath)?).map_err(|e| ModelError::Invalid {
+            serde_json::from_slice(manifest).map_err(|e| ModelError::Invalid {
                 path: mpath.clone(),
                 message: e.to_string(),
             })?;
-        let f32_blob = read(&dir.join(HEADS_F32))?;
-        let int8_blob = read(&dir.join(HEADS_INT8))?;
         let parse = |bytes: &[u8], name: &str| {
             HeadsBlob::parse(bytes)
                 .map(|b| b.dims())

@@ -93,12 +93,19 @@ impl Manifest {
             }
             Err(source) => return Err(ManifestError::Io { path, source }),
         };
-        let m: Manifest = serde_json::from_str(&text).map_err(|e| ManifestError::Invalid {
-            path: path.clone(),
+        Self::parse(&text, &path)
+    }
+
+    /// Parses and checks a manifest's text; `path` names it in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, ManifestError> {
+        let m: Manifest = serde_json::from_str(text).map_err(|e| ManifestError::Invalid {
+            path: path.to_path_buf(),
             message: e.to_string(),
         })?;
-        m.validate()
-            .map_err(|message| ManifestError::Invalid { path, message })?;
+        m.validate().map_err(|message| ManifestError::Invalid {
+            path: path.to_path_buf(),
+            message,
+        })?;
         Ok(m)
     }
 
@@ -133,3 +140,4 @@ impl Manifest {
         })
     }
 }
+

@@ -30,6 +30,13 @@ const IMU_COLUMNS: [&str; 7] = [
     "a_RS_S_z",
 ];
 
+/// How `imu0/data.csv` is read: EuRoC's columns, nanoseconds, m/s².
+pub const IMU_LAYOUT: ImuLayout = ImuLayout {
+    columns: IMU_COLUMNS,
+    time_scale: 1e-9,
+    accel_scale: 1.0,
+};
+
 /// A ground-truth pose sample: time (s) and body → world orientation.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PoseSample {
@@ -63,16 +70,7 @@ pub fn read(root: &Path) -> Result<Recording, RecordingError> {
             path: mav.join("state_groundtruth_estimate0/data.csv (or mocap0/data.csv)"),
             format: Format::Euroc,
         })?;
-    let imu = read_imu_csv_with(
-        &imu_path,
-        &ImuLayout {
-            columns: IMU_COLUMNS,
-            time_scale: 1e-9,
-            accel_scale: 1.0,
-        },
-        &[],
-        &[],
-    )?;
+    let imu = read_imu_csv_with(&imu_path, &IMU_LAYOUT, &[], &[])?;
     let yaml = std::fs::read_to_string(&cam_yaml).map_err(|e| RecordingError::io(&cam_yaml, e))?;
     let r_body_cam = t_bs_rotation(&yaml).map_err(|message| RecordingError::Malformed {
         path: cam_yaml.clone(),
@@ -141,7 +139,16 @@ pub fn t_bs_rotation(yaml: &str) -> Result<UnitQuaternion<f64>, String> {
 }
 
 fn read_camera_list(path: &Path) -> Result<Vec<(f64, String)>, RecordingError> {
-    let mut rdr = open(path)?;
+    parse_camera_list(open(path)?, path)
+}
+
+/// Parses `cam0/data.csv` (timestamp in ns, file name) from any reader; `path` names it in
+/// errors. Returns times in seconds with the file names.
+pub fn parse_camera_list<R: std::io::Read>(
+    input: R,
+    path: &Path,
+) -> Result<Vec<(f64, String)>, RecordingError> {
+    let mut rdr = csv_reader(input);
     let malformed = |line: u64, message: String| RecordingError::Malformed {
         path: path.to_path_buf(),
         line,
@@ -181,7 +188,15 @@ fn read_camera_list(path: &Path) -> Result<Vec<(f64, String)>, RecordingError> {
 
 /// Reads a ground-truth pose file (`state_groundtruth_estimate0` or `mocap0`).
 pub fn read_poses(path: &Path) -> Result<Vec<PoseSample>, RecordingError> {
-    let mut rdr = open(path)?;
+    parse_poses(open(path)?, path)
+}
+
+/// [`read_poses`] on any reader; `path` names the file in errors.
+pub fn parse_poses<R: std::io::Read>(
+    input: R,
+    path: &Path,
+) -> Result<Vec<PoseSample>, RecordingError> {
+    let mut rdr = csv_reader(input);
     let malformed = |line: u64, message: String| RecordingError::Malformed {
         path: path.to_path_buf(),
         line,
@@ -265,12 +280,15 @@ pub fn interpolate(poses: &[PoseSample], t: f64) -> Option<UnitQuaternion<f64>> 
     )
 }
 
-fn open(path: &Path) -> Result<csv::Reader<std::fs::File>, RecordingError> {
-    let f = std::fs::File::open(path).map_err(|e| RecordingError::io(path, e))?;
-    Ok(csv::ReaderBuilder::new()
+fn open(path: &Path) -> Result<std::fs::File, RecordingError> {
+    std::fs::File::open(path).map_err(|e| RecordingError::io(path, e))
+}
+
+fn csv_reader<R: std::io::Read>(input: R) -> csv::Reader<R> {
+    csv::ReaderBuilder::new()
         .has_headers(true)
         .trim(csv::Trim::All)
-        .from_reader(f))
+        .from_reader(input)
 }
 
 /// Camera description written into `cam0/sensor.yaml`.

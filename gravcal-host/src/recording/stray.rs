@@ -22,7 +22,7 @@ use gravcal_nostd::nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use super::{
     Format, Frame, PoseFrame, Recording, RecordingError, parse_f64, unit_quaternion, y_up_to_z_up,
 };
-use crate::imu_csv::{ImuLayout, ImuRow, read_imu_csv_with};
+use crate::imu_csv::{ImuLayout, ImuRow, ImuTable, parse_imu_csv};
 
 /// Sign convention of `imu.csv`'s accelerometer columns.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
@@ -82,36 +82,8 @@ pub fn read_with(root: &Path, opts: &StrayOptions) -> Result<Recording, Recordin
             path: root.to_path_buf(),
         });
     }
-    // Units: decide from the data, then read with the right scale and sign.
-    let probe = read_imu_csv_with(
-        &imu_path,
-        &ImuLayout {
-            columns: IMU_COLUMNS,
-            time_scale: 1.0,
-            accel_scale: 1.0,
-        },
-        &[],
-        &[],
-    )?;
-    let unit = accel_unit(&probe.rows).map_err(|message| RecordingError::Malformed {
-        path: imu_path.clone(),
-        line: 0,
-        message,
-    })?;
-    let sign = match opts.accel_sign {
-        AccelSign::SpecificForce => 1.0,
-        AccelSign::Acceleration => -1.0,
-    };
-    let imu = read_imu_csv_with(
-        &imu_path,
-        &ImuLayout {
-            columns: IMU_COLUMNS,
-            time_scale: 1.0,
-            accel_scale: unit * sign,
-        },
-        &[],
-        &[],
-    )?;
+    let imu_bytes = std::fs::read(&imu_path).map_err(|e| RecordingError::io(&imu_path, e))?;
+    let imu = parse_imu(&imu_bytes, &imu_path, opts.accel_sign)?;
     let rgb = root.join("rgb");
     if rgb.is_dir() {
         let mut images: Vec<PathBuf> = std::fs::read_dir(&rgb)
@@ -147,6 +119,46 @@ pub fn read_with(root: &Path, opts: &StrayOptions) -> Result<Recording, Recordin
     })
 }
 
+/// Parses a Stray `imu.csv` (its bytes; `path` names it in errors): decides the accelerometer
+/// unit from the data, then reads with the right scale and sign.
+pub fn parse_imu(
+    bytes: &[u8],
+    path: &Path,
+    accel_sign: AccelSign,
+) -> Result<ImuTable, RecordingError> {
+    let probe = parse_imu_csv(
+        bytes,
+        path,
+        &ImuLayout {
+            columns: IMU_COLUMNS,
+            time_scale: 1.0,
+            accel_scale: 1.0,
+        },
+        &[],
+        &[],
+    )?;
+    let unit = accel_unit(&probe.rows).map_err(|message| RecordingError::Malformed {
+        path: path.to_path_buf(),
+        line: 0,
+        message,
+    })?;
+    let sign = match accel_sign {
+        AccelSign::SpecificForce => 1.0,
+        AccelSign::Acceleration => -1.0,
+    };
+    Ok(parse_imu_csv(
+        bytes,
+        path,
+        &ImuLayout {
+            columns: IMU_COLUMNS,
+            time_scale: 1.0,
+            accel_scale: unit * sign,
+        },
+        &[],
+        &[],
+    )?)
+}
+
 /// The accelerometer's unit, m/s² per file unit, from the median magnitude.
 fn accel_unit(rows: &[ImuRow]) -> Result<f64, String> {
     let mut mags: Vec<f64> = rows
@@ -171,10 +183,19 @@ fn accel_unit(rows: &[ImuRow]) -> Result<f64, String> {
 
 fn read_odometry(path: &Path, pose_frame: PoseFrame) -> Result<Vec<Frame>, RecordingError> {
     let file = std::fs::File::open(path).map_err(|e| RecordingError::io(path, e))?;
+    parse_odometry(file, path, pose_frame)
+}
+
+/// Parses a Stray `odometry.csv` from any reader; `path` names it in errors.
+pub fn parse_odometry<R: std::io::Read>(
+    input: R,
+    path: &Path,
+    pose_frame: PoseFrame,
+) -> Result<Vec<Frame>, RecordingError> {
     let mut rdr = csv::ReaderBuilder::new()
         .has_headers(true)
         .trim(csv::Trim::All)
-        .from_reader(file);
+        .from_reader(input);
     let malformed = |line: u64, message: String| RecordingError::Malformed {
         path: path.to_path_buf(),
         line,
