@@ -25,6 +25,10 @@ use crate::atomic::write_atomic;
 /// Current manifest format.
 pub const MANIFEST_FORMAT: u32 = 1;
 
+/// Largest input height or width a manifest may declare (the runtime allocates
+/// `batch · 3 · height · width` floats; EfficientNets take 224 to 600).
+pub const MAX_INPUT_SIDE: usize = 4096;
+
 /// See the module documentation.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Manifest {
@@ -120,6 +124,12 @@ impl Manifest {
         if self.input_height == 0 || self.input_width == 0 {
             return Err("input size is zero".into());
         }
+        if self.input_height > MAX_INPUT_SIDE || self.input_width > MAX_INPUT_SIDE {
+            return Err(format!(
+                "input size {}×{} is larger than {MAX_INPUT_SIDE}×{MAX_INPUT_SIDE}",
+                self.input_height, self.input_width
+            ));
+        }
         if self.mean.iter().any(|m| !m.is_finite())
             || self.std.iter().any(|s| !s.is_finite() || *s <= 0.0)
         {
@@ -141,3 +151,27 @@ impl Manifest {
     }
 }
 
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Fuzz finding (target `manifest`): any input size was accepted, so
+    /// `"input_width": 8888888888888888224` reached the runtime's `batch · 3 · h · w`, which
+    /// overflows (a panic in debug builds, a wrong allocation size in release).
+    #[test]
+    fn rejects_huge_input_size() {
+        let mut m = Manifest::lite0();
+        m.input_width = 8888888888888888224;
+        let text = serde_json::to_string(&m).unwrap();
+        let e = Manifest::parse(&text, Path::new("b0.json")).unwrap_err();
+        assert!(
+            e.to_string().contains("b0.json") && e.to_string().contains("larger than"),
+            "{e}"
+        );
+        m.input_width = MAX_INPUT_SIDE;
+        m.input_height = MAX_INPUT_SIDE;
+        assert!(m.validate().is_ok());
+        m.input_height += 1;
+        assert!(m.validate().is_err());
+    }
+}
