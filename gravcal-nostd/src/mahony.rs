@@ -146,6 +146,9 @@ pub enum SampleError {
     BadDt,
     /// The settings themselves are invalid (non-finite or negative gains, ...).
     BadSettings,
+    /// A state given to [`Mahony::set_state`] is not finite, not a rotation, or has a bias
+    /// component beyond `max_bias_rad_s`.
+    BadState,
 }
 
 impl core::fmt::Display for SampleError {
@@ -158,6 +161,7 @@ impl core::fmt::Display for SampleError {
             Self::AccelOutOfRange => "accelerometer magnitude above the plausible range",
             Self::BadDt => "time step is not in (0, max_dt_s]",
             Self::BadSettings => "filter settings are invalid",
+            Self::BadState => "state is not finite, not a rotation, or its bias is out of range",
         })
     }
 }
@@ -287,7 +291,10 @@ impl Mahony {
     }
 
     /// Starts from a known orientation and bias instead of the first accelerometer sample
-    /// (skips the initialisation ramp). Rejected if not finite.
+    /// (skips the initialisation ramp). Rejected ([`SampleError::BadState`], state unchanged)
+    /// if not finite, if the quaternion is far from unit, or if a bias component exceeds
+    /// `max_bias_rad_s` (the bound `update` keeps the bias in: a larger one could overflow the
+    /// integration).
     pub fn set_state(
         &mut self,
         q_body_to_world: &UnitQuaternion<f32>,
@@ -300,8 +307,10 @@ impl Mahony {
             q_body_to_world.k,
         ];
         let n = sqrtf(q.iter().map(|v| v * v).sum::<f32>());
-        if !n.is_finite() || n < 0.5 || gyro_bias_rad_s.iter().any(|v| !v.is_finite()) {
-            return Err(SampleError::NonFiniteGyro);
+        let bmax = self.settings.max_bias_rad_s;
+        // `!(|v| <= bmax)` is also true for NaN.
+        if !n.is_finite() || n < 0.5 || gyro_bias_rad_s.iter().any(|v| !(v.abs() <= bmax)) {
+            return Err(SampleError::BadState);
         }
         self.q = q.map(|v| v / n);
         self.bias = [gyro_bias_rad_s.x, gyro_bias_rad_s.y, gyro_bias_rad_s.z];
@@ -540,8 +549,18 @@ impl Mahony {
     }
 }
 
+/// Largest value any setting may take. Far above every plausible value, and low enough that
+/// no product of settings and accepted samples in `update` can overflow `f32`.
+pub const MAX_SETTING: f32 = 1e6;
+
+/// Smallest `min_accel_m_s2` and `gravity_m_s2`: their squares and inverses stay normal `f32`.
+pub const MIN_ACCEL_SETTING: f32 = 1e-6;
+
 impl MahonySettings {
-    /// Checks that every setting is finite and in range.
+    /// Checks that every setting is finite and in range: gains, times and bounds in
+    /// `[0,` [`MAX_SETTING`]`]` (the positive ones `> 0`), `accel_rejection_deg ≤ 180`,
+    /// `min_accel_m_s2` and `gravity_m_s2` at least [`MIN_ACCEL_SETTING`], and
+    /// `min_accel_m_s2 < max_accel_m_s2`.
     pub fn validate(&self) -> Result<(), SampleError> {
         let nonneg = [
             self.kp,
@@ -560,9 +579,12 @@ impl MahonySettings {
             self.min_accel_m_s2,
             self.max_dt_s,
         ];
-        if nonneg.iter().all(|v| v.is_finite() && *v >= 0.0)
-            && pos.iter().all(|v| v.is_finite() && *v > 0.0)
+        let in_range = |v: &f32| *v <= MAX_SETTING; // false for NaN
+        if nonneg.iter().all(|v| *v >= 0.0 && in_range(v))
+            && pos.iter().all(|v| *v > 0.0 && in_range(v))
             && self.accel_rejection_deg <= 180.0
+            && self.min_accel_m_s2 >= MIN_ACCEL_SETTING
+            && self.gravity_m_s2 >= MIN_ACCEL_SETTING
             && self.min_accel_m_s2 < self.max_accel_m_s2
         {
             Ok(())
@@ -648,6 +670,31 @@ mod tests {
         assert!((tilt - 5.73).abs() < 0.05, "tilt {tilt}");
     }
 
+    /// Fuzz finding (target `mahony`): `set_state` accepted any finite bias, and a bias of
+    /// 1e30 rad/s overflowed the next integration step to a zero quaternion.
+    #[test]
+    fn set_state_rejects_out_of_range_bias() {
+        let mut f = Mahony::default();
+        f.update(&v(0.0, 0.0, 0.0), &v(0.0, 0.0, 9.81), 0.01).unwrap();
+        let q0 = f.quaternion();
+        for b in [1e30, 0.21, f32::NAN, f32::INFINITY] {
+            assert_eq!(
+                f.set_state(&UnitQuaternion::identity(), &v(0.0, b, 0.0)),
+                Err(SampleError::BadState)
+            );
+            assert_eq!(f.quaternion(), q0);
+        }
+        let q = UnitQuaternion::new_unchecked(Quaternion::new(0.0, 0.0, 0.0, 0.0));
+        assert_eq!(
+            f.set_state(&q, &v(0.0, 0.0, 0.0)),
+            Err(SampleError::BadState)
+        );
+        f.set_state(&UnitQuaternion::identity(), &v(0.2, -0.2, 0.0))
+            .unwrap();
+        let out = f.update(&v(0.0, 0.0, 0.0), &v(0.0, 0.0, 9.81), 1.0).unwrap();
+        assert!((out.q_body_to_world.norm() - 1.0).abs() < 1e-5);
+    }
+
     #[test]
     fn validates_settings() {
         assert!(MahonySettings::default().validate().is_ok());
@@ -664,6 +711,72 @@ mod tests {
             f.update(&v(0.0, 0.0, 0.0), &v(0.0, 0.0, 9.81), 0.01),
             Err(SampleError::BadSettings)
         );
+    }
+
+    /// Fuzz finding (target `mahony`): settings that passed `validate` could still break the
+    /// state. `min_accel_m_s2 = 2.8e-29` squares to 0 in f32, so a zero accelerometer sample
+    /// was accepted and normalised to NaN; huge gains or bounds overflow the integration.
+    #[test]
+    fn validate_rejects_settings_that_break_the_arithmetic() {
+        let tiny = f32::from_bits(0x1010_1010); // 2.8e-29, the fuzzer's value
+        for s in [
+            MahonySettings {
+                min_accel_m_s2: tiny,
+                max_accel_m_s2: 2.0 * tiny,
+                ..Default::default()
+            },
+            MahonySettings {
+                min_accel_m_s2: tiny,
+                ..Default::default()
+            },
+            MahonySettings {
+                gravity_m_s2: tiny,
+                ..Default::default()
+            },
+            MahonySettings {
+                kp: 1e30,
+                ..Default::default()
+            },
+            MahonySettings {
+                max_gyro_rad_s: 1e20,
+                ..Default::default()
+            },
+            MahonySettings {
+                max_dt_s: 1e30,
+                ..Default::default()
+            },
+        ] {
+            assert_eq!(s.validate(), Err(SampleError::BadSettings), "{s:?}");
+            let mut f = Mahony::new(s);
+            assert_eq!(
+                f.update(&v(0.0, 0.0, 0.0), &v(0.0, 0.0, 0.0), 0.01),
+                Err(SampleError::BadSettings)
+            );
+        }
+        // The extremes that remain allowed keep the state finite and unit.
+        let s = MahonySettings {
+            kp: MAX_SETTING,
+            ki: MAX_SETTING,
+            init_kp: MAX_SETTING,
+            max_gyro_rad_s: MAX_SETTING,
+            max_accel_m_s2: MAX_SETTING,
+            min_accel_m_s2: MIN_ACCEL_SETTING,
+            max_dt_s: MAX_SETTING,
+            max_bias_rad_s: MAX_SETTING,
+            ..Default::default()
+        };
+        assert!(s.validate().is_ok());
+        let mut f = Mahony::new(s);
+        for (g, a, dt) in [
+            (v(0.0, 0.0, 0.0), v(0.0, 0.0, 9.81), 0.01),
+            (v(5e5, -5e5, 5e5), v(1e-6, 0.0, 1e-6), MAX_SETTING),
+            (v(-5e5, 5e5, 0.0), v(-5e5, 5e5, 1.0), MAX_SETTING),
+        ] {
+            let out = f.update(&g, &a, dt).unwrap();
+            let q = out.q_body_to_world;
+            assert!((q.norm() - 1.0).abs() < 1e-4, "{q:?}");
+            assert!((out.g_body.norm() - 1.0).abs() < 1e-4);
+        }
     }
 
     #[test]
