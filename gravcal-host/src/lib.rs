@@ -36,6 +36,8 @@ pub mod eval_metrics;
 pub mod evaluate;
 pub mod figures;
 pub mod firmware_assets;
+#[doc(hidden)]
+pub mod fuzz_entry;
 pub mod heads_blob;
 pub mod imu_csv;
 pub mod labels;

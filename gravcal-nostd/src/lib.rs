@@ -33,6 +33,8 @@ pub mod crc32;
 #[cfg(all(feature = "arm-dsp", target_arch = "arm"))]
 mod dsp;
 pub mod fusion;
+#[doc(hidden)]
+pub mod fuzz_entry;
 pub mod geometry;
 pub mod heads;
 pub mod mahony;
