@@ -675,7 +675,8 @@ mod tests {
     #[test]
     fn set_state_rejects_out_of_range_bias() {
         let mut f = Mahony::default();
-        f.update(&v(0.0, 0.0, 0.0), &v(0.0, 0.0, 9.81), 0.01).unwrap();
+        f.update(&v(0.0, 0.0, 0.0), &v(0.0, 0.0, 9.81), 0.01)
+            .unwrap();
         let q0 = f.quaternion();
         for b in [1e30, 0.21, f32::NAN, f32::INFINITY] {
             assert_eq!(
@@ -691,7 +692,9 @@ mod tests {
         );
         f.set_state(&UnitQuaternion::identity(), &v(0.2, -0.2, 0.0))
             .unwrap();
-        let out = f.update(&v(0.0, 0.0, 0.0), &v(0.0, 0.0, 9.81), 1.0).unwrap();
+        let out = f
+            .update(&v(0.0, 0.0, 0.0), &v(0.0, 0.0, 9.81), 1.0)
+            .unwrap();
         assert!((out.q_body_to_world.norm() - 1.0).abs() < 1e-5);
     }
 
