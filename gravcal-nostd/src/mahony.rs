@@ -308,8 +308,12 @@ impl Mahony {
         ];
         let n = sqrtf(q.iter().map(|v| v * v).sum::<f32>());
         let bmax = self.settings.max_bias_rad_s;
-        // `!(|v| <= bmax)` is also true for NaN.
-        if !n.is_finite() || n < 0.5 || gyro_bias_rad_s.iter().any(|v| !(v.abs() <= bmax)) {
+        if !n.is_finite()
+            || n < 0.5
+            || gyro_bias_rad_s
+                .iter()
+                .any(|v| !v.is_finite() || v.abs() > bmax)
+        {
             return Err(SampleError::BadState);
         }
         self.q = q.map(|v| v / n);
