@@ -313,17 +313,18 @@ pub fn parse_imu_csv<R: std::io::Read>(
                 }
             }
         }
-        // Values beyond f32 range become infinite on conversion: treat them as bad fields too.
-        if ok && vals[1..].iter().any(|v| !(*v as f32).is_finite()) {
-            ok = false;
+        if ok {
+            vals[0] *= layout.time_scale;
+            for v in &mut vals[4..] {
+                *v *= layout.accel_scale;
+            }
+            // Values beyond f32 range (after the unit scale: 3e38 g is not a finite m/s² in
+            // f32) become infinite on conversion: treat them as bad fields too.
+            ok = vals[0].is_finite() && vals[1..].iter().all(|v| (*v as f32).is_finite());
         }
         if !ok {
             table.skipped.bad_field.push(line);
             continue;
-        }
-        vals[0] *= layout.time_scale;
-        for v in &mut vals[4..] {
-            *v *= layout.accel_scale;
         }
         if vals[0] <= last_t {
             table.skipped.non_increasing_time.push(line);
@@ -453,6 +454,20 @@ mod tests {
             "{msg}"
         );
         assert!(msg.contains("acc_z") && msg.contains(&f.path().display().to_string()));
+    }
+
+    #[test]
+    fn values_that_overflow_after_the_unit_scale_are_bad_fields() {
+        let h = "t_s,gyr_x,gyr_y,gyr_z,acc_x,acc_y,acc_z\n";
+        let f = file(&format!("{h}0,0,0,0,0,0,3e38\n0.01,0,0,0,0,0,1\n"));
+        let layout = ImuLayout {
+            accel_scale: 9.81,
+            ..ImuLayout::GRAVCAL
+        };
+        let t = read_imu_csv_with(f.path(), &layout, &[], &[]).unwrap();
+        assert_eq!(t.rows.len(), 1);
+        assert_eq!(t.skipped.bad_field.count, 1);
+        assert!(t.rows[0].accel_m_s2.iter().all(|v| v.is_finite()));
     }
 
     #[test]
