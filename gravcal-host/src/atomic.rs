@@ -24,9 +24,44 @@ where
         fill(&mut w)?;
         w.flush()?;
     }
+    // Temporary files are created private (0600); the result gets the permissions of a file
+    // made by `File::create` (0666 less the umask), as a user expects of an output file.
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        tmp.as_file()
+            .set_permissions(std::fs::Permissions::from_mode(0o666 & !umask()))?;
+    }
     tmp.as_file().sync_all()?;
     tmp.persist(path).map_err(|e| E::from(e.error))?;
     Ok(())
+}
+
+/// Gives a directory made by `tempfile` (private, 0700) the permissions of one made by
+/// `create_dir` (0777 less the umask), before it is renamed into place.
+pub fn set_public_dir_permissions(dir: &Path) -> io::Result<()> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(dir, std::fs::Permissions::from_mode(0o777 & !umask()))?;
+    }
+    #[cfg(not(unix))]
+    let _ = dir;
+    Ok(())
+}
+
+/// The process's umask (read by creating a probe file would race; `umask(2)` cannot be read
+/// without setting it, so this reads `/proc/self/status`, falling back to 022).
+#[cfg(unix)]
+fn umask() -> u32 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find_map(|l| l.strip_prefix("Umask:"))
+                .and_then(|v| u32::from_str_radix(v.trim(), 8).ok())
+        })
+        .unwrap_or(0o022)
 }
 
 /// Replaces the directory `dir` as a whole: `fill` writes the new contents into a hidden
@@ -66,6 +101,7 @@ where
             std::fs::File::open(entry.path())?.sync_all()?;
         }
     }
+    set_public_dir_permissions(staging.path())?;
     let staging = staging.keep();
     if dir.exists() {
         let old = tempfile::Builder::new()
@@ -88,6 +124,18 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[cfg(unix)]
+    #[test]
+    fn atomic_files_are_not_private() {
+        use std::os::unix::fs::PermissionsExt;
+        let tmp = tempfile::tempdir().unwrap();
+        let p = tmp.path().join("out.txt");
+        write_atomic(&p, |w| io::Write::write_all(w, b"x")).unwrap();
+        let mode = std::fs::metadata(&p).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o666 & !umask(), "{mode:o}");
+        assert!(mode & 0o044 != 0 || umask() & 0o044 == 0o044, "{mode:o}");
+    }
 
     #[test]
     fn replace_dir_swaps_whole_directories() {

@@ -486,7 +486,7 @@ pub fn gravity_distribution_chart(
         )];
         // Density of the disc in square cells.
         const CELLS: usize = 48;
-        let (cx, cy, r) = (230i32, 250i32, 190i32);
+        let (cx, cy, r) = (230i32, 240i32, 180i32);
         let mut counts = vec![0u32; CELLS * CELLS];
         for p in gravity.iter().filter_map(|g| equal_area_disc(*g)) {
             let i = (((p.0 + 1.0) * 0.5 * CELLS as f64) as usize).min(CELLS - 1);
@@ -528,7 +528,9 @@ pub fn gravity_distribution_chart(
                     RGBColor(120, 120, 120).stroke_width(1),
                 ))
                 .map_err(draw_err)?;
-            labels.push(Label::new(cx + 3, cy - rr + 2, format!("{tilt:.0}"), 1));
+            // Labels along the upper-right diagonal, where rings are farthest apart.
+            let d = (rr as f64 * std::f64::consts::FRAC_1_SQRT_2).round() as i32;
+            labels.push(Label::new(cx + d + 2, cy - d - 9, format!("{tilt:.0}"), 1));
         }
         labels.push(Label::centred(
             cx,
@@ -610,9 +612,9 @@ mod tests {
         let g = vec![[0.01, 1.0, 0.0]; 50];
         let img = gravity_distribution_chart(&g, &[3.0; 50]).unwrap();
         assert_eq!(img.dimensions(), (1280, 470));
-        let centre = img.get_pixel(233, 253).0;
+        let centre = img.get_pixel(233, 243).0;
         assert_eq!(centre, [253, 231, 37], "brightest colour at the centre");
-        let rim = img.get_pixel(230 + 185, 250).0;
+        let rim = img.get_pixel(230 + 175, 240).0;
         assert_eq!(rim, [240, 240, 245], "no frame upside down");
         // Empty input and NaN vectors draw too.
         gravity_distribution_chart(&[], &[]).unwrap();

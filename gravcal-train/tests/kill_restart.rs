@@ -15,7 +15,7 @@ fn command(dataset: &Path, out: &Path) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_gravcal-train"));
     c.args(["--dataset".as_ref(), dataset.as_os_str()])
         .args(["--out".as_ref(), out.as_os_str()])
-        .args(["--epochs", "6", "--seed", "4", "--hidden", "16,32,32"])
+        .args(["--epochs", "40", "--seed", "4", "--hidden", "16,32,32"])
         .args(["--lr-heads", "1e-3", "--calibration-frames", "200"])
         .stdout(Stdio::null())
         .stderr(Stdio::null());
@@ -42,13 +42,14 @@ fn check_consistent(out: &Path, reference: &Path) {
 fn killed_training_restarts_to_the_uninterrupted_result() {
     let tmp = tempfile::tempdir().unwrap();
     let ds = tmp.path().join("ds");
-    gravcal_train::synthetic::make_dataset(&ds, 8, 50, 128, 9).unwrap();
+    gravcal_train::synthetic::make_dataset(&ds, 12, 60, 256, 9).unwrap();
 
     let reference = tmp.path().join("reference");
     let t0 = Instant::now();
     let status = command(&ds, &reference).status().unwrap();
     let full = t0.elapsed();
     assert!(status.success());
+    eprintln!("uninterrupted run: {full:?}");
 
     let out = tmp.path().join("killed");
     // Seeded kill moments spread over the run (xorshift; reproducible).

@@ -154,6 +154,7 @@ pub fn decode_frames(video: &Path, cache: &Path) -> Result<Vec<PathBuf>, VideoEr
             pattern.as_os_str(),
         ],
     )?;
+    crate::atomic::set_public_dir_permissions(tmp.path()).map_err(io_at(tmp.path()))?;
     let tmp_path = tmp.keep();
     match std::fs::rename(&tmp_path, &dir) {
         Ok(()) => {}
