@@ -7,6 +7,8 @@
 //! glyphs of `font8x8` (ASCII), so figures render identically on any machine with no font
 //! installed.
 use plotters::coord::Shift;
+use plotters::coord::cartesian::Cartesian2d;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
 use crate::eval_metrics::{FramePrediction, Method, Metrics};
@@ -159,6 +161,32 @@ fn tick_label(v: f64, ticks: &[f64]) -> String {
     format!("{v:.decimals$}")
 }
 
+/// A chart with `f64` axes on the bitmap backend.
+type Chart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// Horizontal grid lines at round values from 0 to `top` across `x`, labelled at the left.
+fn y_grid(
+    chart: &mut Chart<'_, '_>,
+    x: (f64, f64),
+    top: f64,
+    labels: &mut Vec<Label>,
+) -> Result<(), FigureError> {
+    let grid = RGBColor(225, 225, 225);
+    let yt = ticks(top);
+    for &t in &yt {
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                vec![(x.0, t), (x.1, t)],
+                grid.stroke_width(1),
+            )))
+            .map_err(draw_err)?;
+        let (px, py) = chart.backend_coord(&(x.0, t));
+        labels.push(Label::right(px - 6, py - 4, tick_label(t, &yt), 1));
+    }
+    Ok(())
+}
+
 /// Grouped bars: mean error (degrees) of every method with answers, per 30° tilt bin.
 pub fn tilt_bin_chart(metrics: &Metrics) -> Result<image::RgbImage, FigureError> {
     let methods: Vec<Method> = Method::ALL
@@ -187,18 +215,7 @@ pub fn tilt_bin_chart(metrics: &Metrics) -> Result<image::RgbImage, FigureError>
             .margin_right(20)
             .build_cartesian_2d(0f64..6f64, 0f64..ymax)
             .map_err(draw_err)?;
-        let grid = RGBColor(225, 225, 225);
-        let yt = ticks(ymax / 1.1);
-        for &t in &yt {
-            chart
-                .draw_series(std::iter::once(PathElement::new(
-                    vec![(0.0, t), (6.0, t)],
-                    grid.stroke_width(1),
-                )))
-                .map_err(draw_err)?;
-            let (px, py) = chart.backend_coord(&(0.0, t));
-            labels.push(Label::right(px - 6, py - 4, tick_label(t, &yt), 1));
-        }
+        y_grid(&mut chart, (0.0, 6.0), ymax / 1.1, &mut labels)?;
         let k = methods.len().max(1) as f64;
         let bar = 0.8 / k;
         for (b, bin) in metrics.tilt_bins.iter().enumerate() {
@@ -270,18 +287,7 @@ pub fn tau_vs_prior_error_chart(
             .margin_right(30)
             .build_cartesian_2d(0f64..xmax, 0f64..1.05f64)
             .map_err(draw_err)?;
-        let grid = RGBColor(225, 225, 225);
-        let yt = ticks(1.0);
-        for &t in &yt {
-            chart
-                .draw_series(std::iter::once(PathElement::new(
-                    vec![(0.0, t), (xmax, t)],
-                    grid.stroke_width(1),
-                )))
-                .map_err(draw_err)?;
-            let (px, py) = chart.backend_coord(&(0.0, t));
-            labels.push(Label::right(px - 6, py - 4, tick_label(t, &yt), 1));
-        }
+        y_grid(&mut chart, (0.0, xmax), 1.0, &mut labels)?;
         let xt = ticks(xmax);
         for &t in &xt {
             let (px, py) = chart.backend_coord(&(t, 0.0));
@@ -417,18 +423,7 @@ fn histogram_panel(
     let (ax, _) = area.get_base_pixel();
     let (aw, _) = area.dim_in_pixel();
     labels.push(Label::centred(ax + aw as i32 / 2, 14, title, 1));
-    let grid = RGBColor(225, 225, 225);
-    let yt = ticks(ymax / 1.1);
-    for &t in &yt {
-        chart
-            .draw_series(std::iter::once(PathElement::new(
-                vec![(x0, t), (x1, t)],
-                grid.stroke_width(1),
-            )))
-            .map_err(draw_err)?;
-        let (px, py) = chart.backend_coord(&(x0, t));
-        labels.push(Label::right(px - 6, py - 4, tick_label(t, &yt), 1));
-    }
+    y_grid(&mut chart, (x0, x1), ymax / 1.1, &mut labels)?;
     let bar = RGBColor(0, 114, 178);
     for (k, &f) in fractions.iter().enumerate() {
         chart

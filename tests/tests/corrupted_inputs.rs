@@ -131,6 +131,18 @@ fn read_panorama(p: &Path) -> Result<(), String> {
     Panorama::load(p).map(|_| ()).map_err(|e| e.to_string())
 }
 
+/// A broken ONNX file with a valid Lite0 manifest beside it, so the ONNX itself is parsed.
+fn onnx_with_manifest(p: &Path, bytes: &[u8]) {
+    write(p, bytes);
+    Manifest::lite0().write_for(p).unwrap();
+}
+
+fn read_backbone(p: &Path) -> Result<(), String> {
+    Backbone::load(p, RuntimeOptions::default())
+        .map(|_| ())
+        .map_err(|e| e.to_string())
+}
+
 fn read_camera_csv(p: &Path) -> Result<(), String> {
     let text = std::fs::read_to_string(p).map_err(|e| e.to_string())?;
     Camera::from_intrinsics_csv(&text, 640, 480)
@@ -401,28 +413,14 @@ fn cases() -> Vec<Case> {
         case(
             "backbone_empty.onnx",
             &["cannot load backbone"],
-            |p| {
-                write(p, b"");
-                Manifest::lite0().write_for(p).unwrap();
-            },
-            |p| {
-                Backbone::load(p, RuntimeOptions::default())
-                    .map(|_| ())
-                    .map_err(|e| e.to_string())
-            },
+            |p| onnx_with_manifest(p, b""),
+            read_backbone,
         ),
         case(
             "backbone_garbage.onnx",
             &["cannot load backbone"],
-            |p| {
-                write(p, b"\x08\x07\x12\x04junk\x3a\xff\xff\xff\xff\x0f");
-                Manifest::lite0().write_for(p).unwrap();
-            },
-            |p| {
-                Backbone::load(p, RuntimeOptions::default())
-                    .map(|_| ())
-                    .map_err(|e| e.to_string())
-            },
+            |p| onnx_with_manifest(p, b"\x08\x07\x12\x04junk\x3a\xff\xff\xff\xff\x0f"),
+            read_backbone,
         ),
         // --- model folders -----------------------------------------------------------------
         case(

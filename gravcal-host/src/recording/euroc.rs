@@ -135,7 +135,10 @@ pub fn t_bs_rotation(yaml: &str) -> Result<UnitQuaternion<f64>, String> {
     if (r.transpose() * r - Matrix3::identity()).abs().max() > 1e-3 || r.determinant() < 0.0 {
         return Err("`T_BS` rotation is not a proper rotation".into());
     }
-    Ok(UnitQuaternion::from_matrix(&r))
+    // Closed form, renormalized: nalgebra's iterative `from_matrix` starts at the identity and
+    // stays there for a rotation of exactly 180° (a camera mounted upside down).
+    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+    Ok(UnitQuaternion::new_normalize(q.into_inner()))
 }
 
 fn read_camera_list(path: &Path) -> Result<Vec<(f64, String)>, RecordingError> {
@@ -411,4 +414,24 @@ pub fn write(
         }
         Ok::<(), std::io::Error>(())
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn t_bs_of_a_camera_mounted_upside_down_is_a_half_turn() {
+        let yaml = "T_BS:\n  cols: 4\n  rows: 4\n  data: [-1.0, 0.0, 0.0, 0.1,\n         \
+                    0.0, -1.0, 0.0, 0.0,\n         0.0, 0.0, 1.0, 0.0,\n         \
+                    0.0, 0.0, 0.0, 1.0]\n";
+        let q = t_bs_rotation(yaml).unwrap();
+        assert!(
+            (q.angle() - std::f64::consts::PI).abs() < 1e-9,
+            "{}",
+            q.angle()
+        );
+        let v = q * Vector3::x();
+        assert!((v - Vector3::new(-1.0, 0.0, 0.0)).norm() < 1e-9);
+    }
 }
