@@ -142,3 +142,44 @@ fn simulate_build_summarize_resume() {
         assert_eq!(rebuilt.features, data.features, "rebuild is deterministic");
     }
 }
+
+/// `dataset build --features-at 14`: the activation after block 14 of Lite0, `[192, 7, 7]` per
+/// frame, cached instead of the pooled feature (what fine-tuning blocks 15.. starts from).
+#[test]
+fn block_activations_are_cached_with_their_shape() {
+    if common::backbone().is_none() {
+        return;
+    }
+    let assets = gravcal_host::backbone::assets::Assets::from_env().unwrap();
+    let onnx = assets.ensure_block_backbone(14, &mut |_| {}).unwrap();
+    let backbone = Backbone::load(&onnx, RuntimeOptions::default()).unwrap();
+    assert_eq!(backbone.feature_shape(), &[192, 7, 7]);
+    let tmp = tempfile::tempdir().unwrap();
+    let pano = tmp.path().join("scene.png");
+    write_panorama(&pano, 3);
+    let recs = tmp.path().join("recs");
+    let spec = RecordingSpec {
+        preset: MotionPreset::Handheld,
+        format: Format::Stray,
+        width: 160,
+        height: 120,
+        frames: 4,
+        duration_s: Some(20.0),
+        supersample: 1,
+        ..RecordingSpec::default()
+    };
+    simulate_recordings(&[pano], &recs, 1, 2, &spec, &|_| {}).unwrap();
+    let ds = tmp.path().join("ds");
+    build(&options(&recs, &ds), &backbone, &mut |_, _, _| {}).unwrap();
+    let data = Dataset::open(&ds, None).unwrap();
+    assert_eq!(data.meta.feature_shape, vec![192, 7, 7]);
+    assert_eq!(data.meta.feature_output, "block_14");
+    assert_eq!(data.rows.len(), 4);
+    let f = data.feature(0);
+    assert_eq!(f.len(), 192 * 7 * 7);
+    // A projection output (no activation): finite, signed, not constant.
+    assert!(f.iter().all(|v| v.is_finite()));
+    assert!(f.iter().any(|v| *v < 0.0) && f.iter().any(|v| *v > 0.0));
+    // Asking again finds the written graph.
+    assert_eq!(assets.ensure_block_backbone(14, &mut |_| {}).unwrap(), onnx);
+}

@@ -272,6 +272,48 @@ impl Assets {
     }
 }
 
+impl Assets {
+    /// Path of the Lite0 variant whose feature output is the activation after block `block`.
+    pub fn block_onnx_path(&self, block: usize) -> PathBuf {
+        self.home
+            .join("backbone")
+            .join(format!("efficientnet-lite0-block{block}.onnx"))
+    }
+
+    /// The pinned Lite0 with the output of MBConv block `block` (0-based, 0..=15) as its feature
+    /// output, `[N, C, H, W]` (what the trainer caches to fine-tune the blocks after it);
+    /// written on first use from the checked weights, like [`Assets::ensure_backbone`].
+    pub fn ensure_block_backbone(
+        &self,
+        block: usize,
+        progress: &mut dyn FnMut(&str),
+    ) -> Result<PathBuf, AssetError> {
+        let onnx = self.block_onnx_path(block);
+        let manifest = Manifest::lite0_block(block);
+        if onnx.exists() && Manifest::for_model(&onnx).is_ok_and(|m| m == manifest) {
+            return Ok(onnx);
+        }
+        let pth = self.ensure_weights(progress)?;
+        progress(&format!(
+            "writing {} (features: the output of block {block})",
+            onnx.display()
+        ));
+        let ckpt = Checkpoint::open(&pth)?;
+        let net = EfficientNetLite::lite0_from_checkpoint(&ckpt)?;
+        if let Some(parent) = onnx.parent() {
+            std::fs::create_dir_all(parent).map_err(io_err(parent))?;
+        }
+        let opts = ExportOptions {
+            logits: false,
+            block_outputs: vec![block],
+            ..ExportOptions::default()
+        };
+        write_efficientnet_onnx(&net, &opts, &onnx)?;
+        manifest.write_for(&onnx).map_err(io_err(&onnx))?;
+        Ok(onnx)
+    }
+}
+
 /// Converts a Lite0 checkpoint to an ONNX file plus manifest.
 pub fn convert_lite0(pth: &Path, onnx: &Path) -> Result<(), AssetError> {
     let ckpt = Checkpoint::open(pth)?;

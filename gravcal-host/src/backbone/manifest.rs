@@ -68,6 +68,17 @@ pub enum ManifestError {
 }
 
 impl Manifest {
+    /// The manifest of the Lite0 variant whose feature output is the activation after MBConv
+    /// block `block` (`block_{block}`, `[N, C, H, W]`; no logits).
+    pub fn lite0_block(block: usize) -> Self {
+        Manifest {
+            name: format!("efficientnet-lite0-block{block}"),
+            feature_output: format!("block_{block}"),
+            logits_output: None,
+            ..Self::lite0()
+        }
+    }
+
     /// The manifest of the shipped EfficientNet-Lite0: TF-style inputs, (v − 127) / 128.
     pub fn lite0() -> Self {
         Manifest {

@@ -76,6 +76,7 @@ pub struct Backbone {
     path: PathBuf,
     options: RuntimeOptions,
     feature_dim: usize,
+    feature_shape: Vec<usize>,
 }
 
 fn load_err(path: &Path) -> impl Fn(TractError) -> BackboneError + '_ {
@@ -110,13 +111,19 @@ impl Backbone {
                 fact.shape
             ))
         })?;
-        if dims.len() != 2 || dims[0] != options.batch || dims[1] == 0 {
+        // The pooled `[N, C]` feature, or an activation `[N, C, H, W]` (a block output cached
+        // for fine-tuning later blocks): one frame's values are the rest of the shape.
+        if !(dims.len() == 2 || dims.len() == 4)
+            || dims[0] != options.batch
+            || dims[1..].contains(&0)
+        {
             return Err(shape_err(format!(
-                "feature output `{}` has shape {dims:?}, expected [{}, C]",
-                manifest.feature_output, options.batch
+                "feature output `{}` has shape {dims:?}, expected [{}, C] or [{}, C, H, W]",
+                manifest.feature_output, options.batch, options.batch
             )));
         }
-        let feature_dim = dims[1];
+        let feature_shape = dims[1..].to_vec();
+        let feature_dim = feature_shape.iter().product();
         let run_options = RunOptions {
             executor: (options.threads > 1)
                 .then(|| tract_linalg::multithread::Executor::multithread(options.threads)),
@@ -131,6 +138,7 @@ impl Backbone {
             path: path.to_path_buf(),
             options,
             feature_dim,
+            feature_shape,
         })
     }
 
@@ -181,6 +189,11 @@ impl Backbone {
     /// Width C of the feature vector.
     pub fn feature_dim(&self) -> usize {
         self.feature_dim
+    }
+
+    /// Shape of one frame's feature: `[C]`, or `[C, H, W]` for an activation output.
+    pub fn feature_shape(&self) -> &[usize] {
+        &self.feature_shape
     }
 
     /// Number of values one run takes: `batch × 3 × H × W`.

@@ -38,6 +38,10 @@ pub struct BuildArgs {
     /// Store features as f32 instead of f16.
     #[arg(long)]
     pub f32: bool,
+    /// Cache the activation after MBConv block N (0-15) of the pinned Lite0, `[C, H, W]` per
+    /// frame, instead of the pooled 1280-d feature: what fine-tuning blocks N+1.. starts from.
+    #[arg(long, value_name = "N", conflicts_with = "backbone")]
+    pub features_at: Option<usize>,
     #[command(flatten)]
     pub backbone: BackboneArg,
 }
@@ -55,7 +59,16 @@ fn run_build(a: &BuildArgs) -> Result<(), String> {
         "cv" => PoseFrame::Cv,
         other => return Err(format!("--pose-frame `{other}`: expected arkit or cv")),
     };
-    let path = resolve_backbone(&a.backbone).map_err(|e| e.to_string())?;
+    let path = match a.features_at {
+        Some(block) => {
+            let assets =
+                gravcal_host::backbone::assets::Assets::from_env().map_err(|e| e.to_string())?;
+            assets
+                .ensure_block_backbone(block, &mut |m| eprintln!("{m}"))
+                .map_err(|e| e.to_string())?
+        }
+        None => resolve_backbone(&a.backbone).map_err(|e| e.to_string())?,
+    };
     let backbone = Backbone::load(&path, RuntimeOptions::default()).map_err(|e| e.to_string())?;
     let opts = BuildOptions {
         recordings: a.recordings.clone(),

@@ -212,7 +212,7 @@ pub fn meta_for(backbone: &Backbone, dtype: FeatureDtype) -> Result<DatasetMeta,
         backbone_id: m.name.clone(),
         backbone_sha256: sha,
         feature_output: m.feature_output.clone(),
-        feature_shape: vec![backbone.feature_dim()],
+        feature_shape: backbone.feature_shape().to_vec(),
         dtype,
         input_normalization: format!(
             "(x - {:?}) / {:?} per RGB channel, x in 0..=255",
