@@ -63,6 +63,13 @@ pub enum CameraError {
     Io { path: String, message: String },
     #[error("cannot unproject pixel ({u}, {v}): the distortion does not invert there")]
     Unproject { u: f64, v: f64 },
+    #[error("principal point ({cx}, {cy}) is far outside the {width}×{height} image")]
+    PrincipalPoint {
+        cx: f64,
+        cy: f64,
+        width: usize,
+        height: usize,
+    },
     /// What was wrong with the camera read from a file, and which file.
     #[error("{path}: {source}")]
     InFile {
@@ -159,6 +166,18 @@ impl Camera {
             return Err(CameraError::Focal {
                 fx: self.fx,
                 fy: self.fy,
+            });
+        }
+        // A principal point ten image sizes away from the image is not a camera (found by the
+        // `camera` fuzz target: cy = 2.9e80 made every ray (0, 0, 0)).
+        let (w, h) = (self.width as f64, self.height as f64);
+        if !((-10.0 * w..=11.0 * w).contains(&self.cx) && (-10.0 * h..=11.0 * h).contains(&self.cy))
+        {
+            return Err(CameraError::PrincipalPoint {
+                cx: self.cx,
+                cy: self.cy,
+                width: self.width,
+                height: self.height,
             });
         }
         Ok(())
@@ -264,8 +283,14 @@ impl Camera {
         if ray.iter().any(|c| !c.is_finite()) {
             return Err(fail);
         }
-        let n = (ray[0] * ray[0] + ray[1] * ray[1] + ray[2] * ray[2]).sqrt();
-        Ok([ray[0] / n, ray[1] / n, ray[2] / n])
+        // Scaled by the largest component first, so huge components cannot overflow the norm.
+        let m = ray.iter().fold(0.0f64, |m, c| m.max(c.abs()));
+        if !(m.is_finite() && m > 0.0) {
+            return Err(fail);
+        }
+        let r = [ray[0] / m, ray[1] / m, ray[2] / m];
+        let n = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
+        Ok([r[0] / n, r[1] / n, r[2] / n])
     }
 
     /// Parses an EuRoC / TUM-VI (Kalibr) `sensor.yaml`: `camera_model: pinhole`,
@@ -467,6 +492,21 @@ fn yaml_list(text: &str, key: &'static str) -> Result<Vec<f64>, CameraError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn far_principal_points_are_refused_and_rays_stay_unit() {
+        // Regression (fuzz target `camera`): cy = 2.9e80 gave the ray (−0, −0, 0).
+        let err = Camera::new(71, 480, 456.6, 457.0, 926367.2, 2.9e80, Distortion::None);
+        assert!(
+            matches!(err, Err(CameraError::PrincipalPoint { .. })),
+            "{err:?}"
+        );
+        // Within range but a tiny focal length: huge normalized coordinates, still a unit ray.
+        let cam = Camera::new(640, 480, 1e-300, 1e-300, 320.0, 240.0, Distortion::None).unwrap();
+        let r = cam.unproject(0.0, 0.0).unwrap();
+        let n = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
+        assert!((n - 1.0).abs() < 1e-12, "{r:?}");
+    }
 
     const EUROC: &str = "sensor_type: camera\ncomment: VI-Sensor cam0 (MT9M034)\n\
 T_BS:\n  cols: 4\n  rows: 4\n  data: [0.0148655429818, -0.999880929698, 0.00414029679422, -0.0216401454975,\n         0.0, 0.0, 0.0, 1.0]\n\
