@@ -211,10 +211,10 @@ fn main() -> ! {
         }
         // Mahony parity on float samples.
         let g_host = Vector3::from(f.g_imu);
-        let e = angle_deg(&out_float.g_body, &g_host);
+        let e = angle_deg(&out_float.g_body(), &g_host);
         mahony_max_deg = mahony_max_deg.max(e);
         if out_float
-            .g_body
+            .g_body()
             .as_slice()
             .iter()
             .zip(&f.g_imu)
@@ -282,7 +282,7 @@ fn main() -> ! {
         }
 
         // The live chain: driver readings → Mahony → camera frame → int8 heads → fusion.
-        let g_live = try_normalize(&(r_imu_to_cam * out_bus.g_body.into_inner()))
+        let g_live = try_normalize(&(r_imu_to_cam * out_bus.g_body().into_inner()))
             .unwrap_or_else(|| fail(format_args!("frame {frame}: bad live prior")));
         let live = fusion::estimate(&blob_q, &g_live, feats, &mut scratch)
             .unwrap_or_else(|e| fail(format_args!("frame {frame}: live: {e}")));

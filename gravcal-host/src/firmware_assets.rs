@@ -190,14 +190,14 @@ pub fn generate() -> Result<FirmwareAssets, AssetsError> {
         if frame >= N_FRAMES || (i + 1) % SAMPLES_PER_FRAME != 0 {
             continue;
         }
-        let g_prior_cam = r * out.g_body.into_inner();
+        let g_prior_cam = r * out.g_body().into_inner();
         let g_prior = try_normalize(&g_prior_cam).ok_or(AssetsError::TooShort)?;
         let fq: Vec<i8> = synthetic_features(&mut feat_rng, INT8_DIMS.features)
             .iter()
             .map(|&v| heads::quantize(v, 1.0 / FEATURE_SCALE))
             .collect();
         frames.extend_from_slice(&(i as u32).to_le_bytes());
-        push_f32s(&mut frames, out.g_body.as_slice());
+        push_f32s(&mut frames, out.g_body().as_slice());
         push_f32s(&mut frames, g_prior_cam.as_slice());
         frames.extend(fq.iter().map(|&v| v as u8));
         frames.resize(frames.len().div_ceil(4) * 4, 0);

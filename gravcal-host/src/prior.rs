@@ -113,11 +113,12 @@ pub fn run_prior(table: &ImuTable, settings: MahonySettings) -> PriorRun {
         match filter.update(&g, &a, dt) {
             Ok(o) => {
                 let q = o.q_body_to_world;
+                let gb = o.g_body();
                 run.rows.push(PriorRow {
                     index: i,
                     t_s: row.t_s,
                     q_wxyz: [q.w, q.i, q.j, q.k],
-                    g_body: [o.g_body.x, o.g_body.y, o.g_body.z],
+                    g_body: [gb.x, gb.y, gb.z],
                     bias_rad_s: [
                         o.gyro_bias_rad_s.x,
                         o.gyro_bias_rad_s.y,

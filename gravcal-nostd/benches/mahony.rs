@@ -43,7 +43,7 @@ fn bench(c: &mut Criterion) {
                 let mut acc = Vector3::zeros();
                 for (gy, ac, dt) in &data {
                     if let Ok(o) = f.update(black_box(gy), black_box(ac), *dt) {
-                        acc += o.g_body.into_inner();
+                        acc += o.g_body().into_inner();
                     }
                 }
                 acc

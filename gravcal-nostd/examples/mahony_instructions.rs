@@ -40,7 +40,7 @@ fn main() {
                 });
                 for (g, a) in &data {
                     if let Ok(o) = f.update(black_box(g), black_box(a), dt) {
-                        acc += o.g_body.into_inner();
+                        acc += o.g_body().into_inner();
                     }
                 }
             }

@@ -252,7 +252,7 @@ pub fn mahony(data: &[u8]) {
         assert_state(&f);
         match result {
             Some(Ok(out)) => {
-                assert_unit(&out.g_body, "g_body");
+                assert_unit(&out.g_body(), "g_body");
                 let q = out.q_body_to_world;
                 assert!((q.norm() - 1.0).abs() < UNIT_TOL, "output quaternion {q:?}");
                 assert_unit(&crate::geometry::up_in_body(&q), "up");

@@ -193,8 +193,6 @@ impl MahonyFlags {
 pub struct MahonyOutput {
     /// Orientation estimate, IMU body → Z-up world.
     pub q_body_to_world: UnitQuaternion<f32>,
-    /// Gravity direction in the body frame, `g_imu = −v̂_up` (unit).
-    pub g_body: UnitVec3,
     /// Gyro-bias estimate, rad/s, body frame.
     pub gyro_bias_rad_s: Vec3,
     /// Non-gravity ratio `r = |a| / g − 1` of this sample (signed).
@@ -203,16 +201,40 @@ pub struct MahonyOutput {
     pub flags: MahonyFlags,
 }
 
+impl MahonyOutput {
+    /// Gravity direction in the body frame, `g_imu = −v̂_up = −Rᵀ e_z` (unit): the third row of
+    /// `R(q)`, negated. Computed on demand rather than in every `update`, because a flight
+    /// controller runs the filter at the IMU rate and needs the gravity direction only at the
+    /// camera rate (it is 15 of the update's instructions on a Cortex-M4F).
+    #[inline]
+    pub fn g_body(&self) -> UnitVec3 {
+        let q = self.q_body_to_world.quaternion();
+        let (qw, qx, qy, qz) = (q.w, q.i, q.j, q.k);
+        let up = Vector3::new(
+            2.0 * (qx * qz - qw * qy),
+            2.0 * (qy * qz + qw * qx),
+            qw * qw - qx * qx - qy * qy + qz * qz,
+        );
+        // The third row of a rotation matrix built from a unit quaternion is unit length to
+        // rounding, so no renormalisation is needed.
+        Unit::new_unchecked(-up)
+    }
+}
+
 /// The Mahony filter. `Copy`, 60-odd bytes, no allocation.
 #[derive(Clone, Copy, Debug)]
 pub struct Mahony {
     settings: MahonySettings,
     /// cos of the rejection threshold, cached (`-2` when rejection is off: never rejects).
     cos_reject: f32,
-    /// Squared bounds and 1/g, cached from the settings for the hot path.
+    /// Acceleration rejection is on (`accel_rejection_deg > 0`).
+    rejection_on: bool,
+    /// Squared bounds and 1/g, cached from the settings for the hot path. `max_g2` is −1 when
+    /// the settings are invalid, so the one range test of `update` refuses every sample then.
     max_g2: f32,
     max_a2: f32,
     min_a2: f32,
+    max_b2: f32,
     inv_gravity: f32,
     /// `settings.validate()` passed.
     settings_ok: bool,
@@ -222,6 +244,11 @@ pub struct Mahony {
     initialised: bool,
     /// Time since initialisation, saturates at `init_period_s`.
     t_init_s: f32,
+    /// The initialisation ramp is running (`t_init_s < init_period_s`), cached as a flag so the
+    /// hot path tests one byte instead of comparing two floats.
+    ramping: bool,
+    /// Bias estimation is on (`ki > 0`).
+    bias_on: bool,
     /// Low-passed accelerometer direction in the world frame (for the rejection test only).
     f_world: [f32; 3],
     /// Recovery trigger, s: grows by dt while rejecting, shrinks by 9·dt while accepting.
@@ -246,18 +273,27 @@ impl Mahony {
         } else {
             -2.0
         };
+        let settings_ok = settings.validate().is_ok();
         Self {
             settings,
             cos_reject,
-            max_g2: settings.max_gyro_rad_s * settings.max_gyro_rad_s,
+            rejection_on: settings.accel_rejection_deg > 0.0,
+            max_g2: if settings_ok {
+                settings.max_gyro_rad_s * settings.max_gyro_rad_s
+            } else {
+                -1.0
+            },
             max_a2: settings.max_accel_m_s2 * settings.max_accel_m_s2,
             min_a2: settings.min_accel_m_s2 * settings.min_accel_m_s2,
+            max_b2: settings.max_bias_rad_s * settings.max_bias_rad_s,
             inv_gravity: 1.0 / settings.gravity_m_s2,
-            settings_ok: settings.validate().is_ok(),
+            settings_ok,
             q: [1.0, 0.0, 0.0, 0.0],
             bias: [0.0; 3],
             initialised: false,
             t_init_s: 0.0,
+            ramping: false,
+            bias_on: settings.ki > 0.0,
             f_world: [0.0, 0.0, 1.0],
             rejected_s: 0.0,
             recovering: false,
@@ -320,6 +356,7 @@ impl Mahony {
         self.bias = [gyro_bias_rad_s.x, gyro_bias_rad_s.y, gyro_bias_rad_s.z];
         self.initialised = true;
         self.t_init_s = self.settings.init_period_s;
+        self.ramping = false;
         self.f_world = [0.0, 0.0, 1.0];
         self.rejected_s = 0.0;
         self.recovering = false;
@@ -337,7 +374,7 @@ impl Mahony {
         accel_m_s2: &Vec3,
         dt_s: f32,
     ) -> Result<MahonyOutput, SampleError> {
-        let s = &self.settings;
+        let s = self.settings;
         let (gx, gy, gz) = (gyro_rad_s.x, gyro_rad_s.y, gyro_rad_s.z);
         let (ax, ay, az) = (accel_m_s2.x, accel_m_s2.y, accel_m_s2.z);
         // Fast path: one comparison per vector accepts every valid sample, because a NaN or
@@ -346,12 +383,8 @@ impl Mahony {
         let g2 = gx * gx + gy * gy + gz * gz;
         let a2 = ax * ax + ay * ay + az * az;
         let dt_ok = dt_s > 0.0 && dt_s <= s.max_dt_s; // false for NaN too
-        if !(g2 <= self.max_g2
-            && a2 <= self.max_a2
-            && a2 >= self.min_a2
-            && dt_ok
-            && self.settings_ok)
-        {
+        // `max_g2` < 0 with invalid settings: no sample passes.
+        if !(g2 <= self.max_g2 && a2 <= self.max_a2 && a2 >= self.min_a2 && dt_ok) {
             return Err(self.classify(gyro_rad_s, accel_m_s2));
         }
         let inv_a = 1.0 / sqrtf(a2);
@@ -369,44 +402,13 @@ impl Mahony {
         let uy = 2.0 * (qy * qz + qw * qx);
         let uz = qw * qw - qx * qx - qy * qy + qz * qz;
 
-        let initialising = self.t_init_s < s.init_period_s;
-        // The rejection test: does the measured up direction, low-passed in the world frame,
-        // agree with world up? Low-passing in the world frame averages out vibration and
-        // short impacts without lagging behind rotation (which a body-frame low-pass would).
-        let agrees = if self.cos_reject < -1.0 || initialising {
+        let initialising = self.ramping;
+        // With rejection off (the default) the accelerometer is always used and the recovery
+        // trigger would stay at zero, so the hot path skips both.
+        let use_accel = if initialising || !self.rejection_on {
             true
         } else {
-            // World components of v: rows of R(q) times v; the z row is the estimated up.
-            let wx = (1.0 - 2.0 * (qy * qy + qz * qz)) * vx
-                + 2.0 * (qx * qy - qw * qz) * vy
-                + 2.0 * (qx * qz + qw * qy) * vz;
-            let wy = 2.0 * (qx * qy + qw * qz) * vx
-                + (1.0 - 2.0 * (qx * qx + qz * qz)) * vy
-                + 2.0 * (qy * qz - qw * qx) * vz;
-            let wz = ux * vx + uy * vy + uz * vz;
-            let alpha = dt_s / (s.rejection_lpf_s + dt_s);
-            let f = &mut self.f_world;
-            f[0] += alpha * (wx - f[0]);
-            f[1] += alpha * (wy - f[1]);
-            f[2] += alpha * (wz - f[2]);
-            let n = sqrtf(f[0] * f[0] + f[1] * f[1] + f[2] * f[2]);
-            f[2] >= self.cos_reject * n
-        };
-        let use_accel = if initialising {
-            true
-        } else {
-            let timeout = s.recovery_timeout_s;
-            self.rejected_s = if agrees {
-                clamp(self.rejected_s - 9.0 * dt_s, 0.0, timeout)
-            } else {
-                clamp(self.rejected_s + dt_s, 0.0, timeout)
-            };
-            if self.rejected_s >= timeout && !agrees {
-                self.recovering = true;
-            } else if self.rejected_s <= 0.0 {
-                self.recovering = false;
-            }
-            agrees || self.recovering
+            self.accept_accel([qw, qx, qy, qz], [vx, vy, vz], [ux, uy, uz], dt_s)
         };
 
         let (mut wx, mut wy, mut wz) = (gx - self.bias[0], gy - self.bias[1], gz - self.bias[2]);
@@ -421,12 +423,21 @@ impl Mahony {
             } else {
                 s.kp
             };
-            if !initialising && s.ki > 0.0 {
+            if !initialising && self.bias_on {
                 let k = s.ki * dt_s;
-                let bmax = s.max_bias_rad_s;
-                self.bias[0] = clamp(self.bias[0] - k * ex, -bmax, bmax);
-                self.bias[1] = clamp(self.bias[1] - k * ey, -bmax, bmax);
-                self.bias[2] = clamp(self.bias[2] - k * ez, -bmax, bmax);
+                let b = [
+                    self.bias[0] - k * ex,
+                    self.bias[1] - k * ey,
+                    self.bias[2] - k * ez,
+                ];
+                // Anti-windup: each component within ±max_bias. Inside the ball of that radius
+                // every component already is, so the clamps run only outside it (rarely).
+                self.bias = if b[0] * b[0] + b[1] * b[1] + b[2] * b[2] <= self.max_b2 {
+                    b
+                } else {
+                    let bmax = s.max_bias_rad_s;
+                    b.map(|c| clamp(c, -bmax, bmax))
+                };
             }
             wx += kp * ex;
             wy += kp * ey;
@@ -434,6 +445,7 @@ impl Mahony {
         }
         if initialising {
             self.t_init_s = clamp(self.t_init_s + dt_s, 0.0, s.init_period_s);
+            self.ramping = self.t_init_s < s.init_period_s;
         }
 
         // q ← normalize(q + ½ dt q ⊗ (0, ω)). The norm is ≥ 1 before normalising, so this cannot
@@ -463,6 +475,7 @@ impl Mahony {
         let up = crate::geometry::up_in_body(&self.quaternion()) * self.settings.gravity_m_s2;
         let saved = (
             self.t_init_s,
+            self.ramping,
             self.f_world,
             self.rejected_s,
             self.recovering,
@@ -470,6 +483,7 @@ impl Mahony {
         let out = self.update(gyro_rad_s, &up, dt_s);
         (
             self.t_init_s,
+            self.ramping,
             self.f_world,
             self.rejected_s,
             self.recovering,
@@ -480,6 +494,45 @@ impl Mahony {
             o.nongravity_ratio = -1.0;
             o
         })
+    }
+
+    /// The acceleration-rejection test and recovery trigger (only with rejection on, after the
+    /// initialisation period): whether this sample's accelerometer corrects the estimate.
+    /// `q` is the state quaternion, `v` the measured and `u` the estimated up direction (body).
+    fn accept_accel(&mut self, q: [f32; 4], v: [f32; 3], u: [f32; 3], dt_s: f32) -> bool {
+        let s = &self.settings;
+        let [qw, qx, qy, qz] = q;
+        let [vx, vy, vz] = v;
+        // Does the measured up direction, low-passed in the world frame, agree with world up?
+        // Low-passing in the world frame averages out vibration and short impacts without
+        // lagging behind rotation (which a body-frame low-pass would).
+        // World components of v: rows of R(q) times v; the z row is the estimated up.
+        let wx = (1.0 - 2.0 * (qy * qy + qz * qz)) * vx
+            + 2.0 * (qx * qy - qw * qz) * vy
+            + 2.0 * (qx * qz + qw * qy) * vz;
+        let wy = 2.0 * (qx * qy + qw * qz) * vx
+            + (1.0 - 2.0 * (qx * qx + qz * qz)) * vy
+            + 2.0 * (qy * qz - qw * qx) * vz;
+        let wz = u[0] * vx + u[1] * vy + u[2] * vz;
+        let alpha = dt_s / (s.rejection_lpf_s + dt_s);
+        let f = &mut self.f_world;
+        f[0] += alpha * (wx - f[0]);
+        f[1] += alpha * (wy - f[1]);
+        f[2] += alpha * (wz - f[2]);
+        let n = sqrtf(f[0] * f[0] + f[1] * f[1] + f[2] * f[2]);
+        let agrees = f[2] >= self.cos_reject * n;
+        let timeout = s.recovery_timeout_s;
+        self.rejected_s = if agrees {
+            clamp(self.rejected_s - 9.0 * dt_s, 0.0, timeout)
+        } else {
+            clamp(self.rejected_s + dt_s, 0.0, timeout)
+        };
+        if self.rejected_s >= timeout && !agrees {
+            self.recovering = true;
+        } else if self.rejected_s <= 0.0 {
+            self.recovering = false;
+        }
+        agrees || self.recovering
     }
 
     /// Why `update` refused a sample (the slow path; the order gives the most specific reason).
@@ -524,28 +577,19 @@ impl Mahony {
         self.bias = [0.0; 3];
         self.initialised = true;
         self.t_init_s = 0.0;
+        self.ramping = self.settings.init_period_s > 0.0;
         self.f_world = [0.0, 0.0, 1.0];
         self.rejected_s = 0.0;
         self.recovering = false;
     }
 
     fn output(&self, nongravity_ratio: f32, accel_ignored: bool) -> MahonyOutput {
-        let q = self.quaternion();
-        let [qw, qx, qy, qz] = self.q;
-        let up = Vector3::new(
-            2.0 * (qx * qz - qw * qy),
-            2.0 * (qy * qz + qw * qx),
-            qw * qw - qx * qx - qy * qy + qz * qz,
-        );
         MahonyOutput {
-            q_body_to_world: q,
-            // The third row of a rotation matrix built from a unit quaternion is unit length to
-            // rounding, so no renormalisation is needed.
-            g_body: Unit::new_unchecked(-up),
+            q_body_to_world: self.quaternion(),
             gyro_bias_rad_s: self.gyro_bias(),
             nongravity_ratio,
             flags: MahonyFlags {
-                initialising: self.t_init_s < self.settings.init_period_s,
+                initialising: self.ramping,
                 accel_ignored,
                 recovering: self.recovering,
             },
@@ -618,7 +662,7 @@ mod tests {
             let mut f = Mahony::default();
             let out = f.update(&v(0.0, 0.0, 0.0), &(up * 9.81), 0.01).unwrap();
             assert!(out.flags.initialising);
-            assert!(angle_deg(&out.g_body, &-up) < 1e-3, "up {up:?}");
+            assert!(angle_deg(&out.g_body(), &-up) < 1e-3, "up {up:?}");
         }
     }
 
@@ -654,6 +698,42 @@ mod tests {
         assert_eq!(f.update(&z, &a, f32::NAN), Err(SampleError::BadDt));
         assert_eq!(f.update(&z, &a, 10.0), Err(SampleError::BadDt));
         assert_eq!(before, (f.q, f.bias, f.t_init_s));
+    }
+
+    /// Anti-windup: a gyro that reads a constant 2 rad/s about two axes (far beyond any real
+    /// bias) drives the bias estimate to the bound, where each component stops at exactly
+    /// ±`max_bias_rad_s` (the clamps run only outside the ball of that radius); the update
+    /// stays unit and the ramp flag clears after `init_period_s`.
+    #[test]
+    fn bias_estimate_stops_at_its_bound_per_component() {
+        let mut f = Mahony::default();
+        let bmax = f.settings().max_bias_rad_s;
+        let (mut last, mut ramp_end) = (None, None);
+        for i in 0..20_000 {
+            let out = f
+                .update(&v(2.0, -2.0, 0.0), &v(0.0, 0.0, 9.81), 0.005)
+                .unwrap();
+            match (out.flags.initialising, ramp_end) {
+                (false, None) => ramp_end = Some(i),
+                (true, Some(_)) => panic!("ramp flag back on at sample {i}"),
+                _ => {}
+            }
+            assert!((out.q_body_to_world.norm() - 1.0).abs() < 1e-5);
+            last = Some(out);
+        }
+        // 1 s of 5 ms steps after the initialising sample (float sums may need one more).
+        assert!(matches!(ramp_end, Some(200..=201)), "{ramp_end:?}");
+        let b = last.unwrap().gyro_bias_rad_s;
+        assert_eq!((b.x, b.y), (bmax, -bmax), "bias {b:?}");
+        assert!(b.z.abs() <= bmax);
+        assert_eq!(f.gyro_bias(), b);
+        // Just inside the ball no clamp applies: a bias of 0.1 rad/s is learnt, not clipped.
+        let mut f = Mahony::default();
+        for _ in 0..40_000 {
+            f.update(&v(0.1, 0.0, 0.0), &v(0.0, 0.0, 9.81), 0.005)
+                .unwrap();
+        }
+        assert!((f.gyro_bias().x - 0.1).abs() < 2e-3, "{:?}", f.gyro_bias());
     }
 
     #[test]
@@ -782,7 +862,7 @@ mod tests {
             let out = f.update(&g, &a, dt).unwrap();
             let q = out.q_body_to_world;
             assert!((q.norm() - 1.0).abs() < 1e-4, "{q:?}");
-            assert!((out.g_body.norm() - 1.0).abs() < 1e-4);
+            assert!((out.g_body().norm() - 1.0).abs() < 1e-4);
         }
     }
 

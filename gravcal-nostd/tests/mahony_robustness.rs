@@ -84,7 +84,7 @@ proptest! {
             let before = (f.quaternion(), f.gyro_bias());
             match f.update(&Vector3::from(g), &Vector3::from(a), dt) {
                 Ok(out) => {
-                    let gn = out.g_body.norm();
+                    let gn = out.g_body().norm();
                     prop_assert!((gn - 1.0).abs() < 1e-4, "g_body norm {}", gn);
                     prop_assert!(out.nongravity_ratio.is_finite());
                 }

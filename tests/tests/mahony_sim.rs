@@ -13,7 +13,7 @@ fn run(config: SimConfig, settings: MahonySettings, seconds: f64) -> Vec<(f64, f
         let o = f
             .update(&s.gyro_rad_s, &s.accel_m_s2, (1.0 / rate) as f32)
             .expect("valid sample");
-        out.push((s.t_s, angle_deg(&o.g_body, &s.g_body), o.gyro_bias_rad_s));
+        out.push((s.t_s, angle_deg(&o.g_body(), &s.g_body), o.gyro_bias_rad_s));
     }
     out
 }
