@@ -276,11 +276,14 @@ pub fn interpolate(poses: &[PoseSample], t: f64) -> Option<UnitQuaternion<f64>> 
         return None;
     }
     let s = (t - a.t_s) / (b.t_s - a.t_s);
-    Some(
-        a.r_world_body
-            .try_slerp(&b.r_world_body, s, 1e-12)
-            .unwrap_or(a.r_world_body),
-    )
+    let q = a
+        .r_world_body
+        .try_slerp(&b.r_world_body, s, 1e-12)
+        .unwrap_or(a.r_world_body);
+    // nalgebra's slerp of two nearly equal rotations (angle ~1e-4 rad) comes out up to ~1e-9
+    // off unit length (its angle comes from acos of a dot product near 1); renormalize so
+    // what leaves here is unit to rounding, like every other rotation of the crate.
+    Some(UnitQuaternion::new_normalize(q.into_inner()))
 }
 
 fn open(path: &Path) -> Result<std::fs::File, RecordingError> {
@@ -419,6 +422,7 @@ pub fn write(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use gravcal_nostd::nalgebra::Quaternion;
 
     #[test]
     fn t_bs_of_a_camera_mounted_upside_down_is_a_half_turn() {
@@ -433,5 +437,31 @@ mod tests {
         );
         let v = q * Vector3::x();
         assert!((v - Vector3::new(-1.0, 0.0, 0.0)).norm() < 1e-9);
+    }
+
+    /// Fuzz finding (target `euroc`, 30-min run): interpolating between two poses 1e-4 rad
+    /// apart gave a quaternion 1.25e-9 off unit length (nalgebra's slerp).
+    #[test]
+    fn interpolation_of_nearly_equal_poses_stays_unit() {
+        let pose = |t_s: f64, q: Quaternion<f64>| PoseSample {
+            t_s,
+            r_world_body: UnitQuaternion::new_normalize(q),
+            position_m: Vector3::zeros(),
+        };
+        let poses = [
+            pose(0.0, Quaternion::new(1.0, 0.0, 0.0001, 0.0)),
+            pose(0.005, Quaternion::new(1.0, 0.0, 0.0, 0.0)),
+            pose(0.010, Quaternion::new(0.0, 0.0, 0.0, 1.0)),
+            pose(0.015, Quaternion::new(0.0, 0.00015, 0.0, 1.0)),
+        ];
+        for k in 0..=300 {
+            let t = k as f64 * 0.00005;
+            let q = interpolate(&poses, t).unwrap();
+            assert!(
+                (q.coords.norm() - 1.0).abs() < 1e-12,
+                "t {t}: {:?}",
+                q.coords
+            );
+        }
     }
 }
