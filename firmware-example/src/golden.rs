@@ -1,13 +1,14 @@
 //! Reader of `assets/frames.bin`, written on the host by `gravcal-firmware-assets`
-//! (gravcal-host/src/bin/gravcal-firmware-assets.rs, which documents the same layout).
+//! (gravcal-host/src/firmware_assets.rs, which documents the same layout).
 //!
-//! The feature vectors in it are **synthetic** (seeded random, shaped like a ReLU6 backbone's
-//! pooled output), not from images, until real backbone features are exported.
+//! The feature vectors in it are **real**: EfficientNet-Lite0 features of frames the host
+//! rendered from a held-out panorama at the simulator's true orientations, quantized with the
+//! trained int8 image head's input scale.
 //!
 //! | offset | size | field |
 //! |---|---|---|
 //! | 0 | 4 | magic `b"GCFR"` |
-//! | 4 | 4 | version `1` |
+//! | 4 | 4 | version `2` |
 //! | 8 | 4 | `n_frames` |
 //! | 12 | 4 | `C` of the int8 heads |
 //! | 16 | 4 | `C_small` of the f32 heads (they read the first `C_small` features) |
@@ -19,9 +20,9 @@
 //! | 72 | … | `n_frames` records |
 //!
 //! A record: `imu_index` (u32, the sample after whose update the frame is taken), `g_imu` of the
-//! host's Mahony (3 f32), `g_prior_cam = R g_imu` (3 f32), features (`C` i8, zero-padded to a
-//! multiple of 4), then the expected outputs of the int8 heads and of the f32 heads
-//! ([`EXPECTED_LEN`] f32 each, see [`Expected`]).
+//! host's Mahony (3 f32), `g_prior_cam = R g_imu` (3 f32), the true gravity `g_true_cam` (3 f32),
+//! features (`C` i8, zero-padded to a multiple of 4), then the expected outputs of the int8 heads
+//! and of the f32 heads ([`EXPECTED_LEN`] f32 each, see [`Expected`]).
 
 /// f32 values of one expected-output set.
 pub const EXPECTED_LEN: usize = 18;
@@ -109,6 +110,8 @@ pub struct Frame<'a> {
     pub g_imu: [f32; 3],
     /// Host prior in the camera frame.
     pub g_prior_cam: [f32; 3],
+    /// True gravity in the camera frame (the simulator's orientation the frame was rendered at).
+    pub g_true_cam: [f32; 3],
     /// Quantized features (`u8` storage of `i8`).
     pub features: &'a [u8],
     /// Expected int8 outputs.
@@ -149,7 +152,7 @@ pub struct Golden<'a> {
 impl<'a> Golden<'a> {
     /// Validates the header and the length.
     pub fn parse(bytes: &'a [u8]) -> Result<Self, GoldenError> {
-        if bytes.len() < HEADER_LEN || &bytes[0..4] != b"GCFR" || u32_at(bytes, 4) != 1 {
+        if bytes.len() < HEADER_LEN || &bytes[0..4] != b"GCFR" || u32_at(bytes, 4) != 2 {
             return Err(GoldenError::BadHeader);
         }
         let header = Header {
@@ -162,7 +165,7 @@ impl<'a> Golden<'a> {
             r_imu_to_cam: core::array::from_fn(|i| f32_at(bytes, 32 + 4 * i)),
             feature_scale: f32_at(bytes, 68),
         };
-        let record_len = 4 + 24 + header.features.div_ceil(4) * 4 + 8 * EXPECTED_LEN;
+        let record_len = 4 + 36 + header.features.div_ceil(4) * 4 + 8 * EXPECTED_LEN;
         if bytes.len() != HEADER_LEN + header.n_frames * record_len
             || header.features_small > header.features
         {
@@ -179,7 +182,7 @@ impl<'a> Golden<'a> {
     pub fn frame(&self, i: usize) -> Frame<'a> {
         let b = &self.bytes[HEADER_LEN + i * self.record_len..][..self.record_len];
         let c = self.header.features;
-        let feat_end = 28 + c.div_ceil(4) * 4;
+        let feat_end = 40 + c.div_ceil(4) * 4;
         let exp = |off: usize| {
             let v: [f32; EXPECTED_LEN] = core::array::from_fn(|k| f32_at(b, off + 4 * k));
             Expected::from_values(&v)
@@ -188,7 +191,8 @@ impl<'a> Golden<'a> {
             imu_index: u32_at(b, 0) as usize,
             g_imu: f32x3(b, 4),
             g_prior_cam: f32x3(b, 16),
-            features: &b[28..28 + c],
+            g_true_cam: f32x3(b, 28),
+            features: &b[40..40 + c],
             int8: exp(feat_end),
             f32: exp(feat_end + 4 * EXPECTED_LEN),
         }

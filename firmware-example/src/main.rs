@@ -3,10 +3,13 @@
 //! At the IMU rate: the seeded gravcal-nostd simulator drives a simulated MPU-6050 on an
 //! `embedded-hal` I2C bus; the real driver reads it back (identity check, configuration,
 //! 14-byte burst, SI scaling); a Mahony filter runs on those readings, and a second one on the
-//! simulator's float samples directly. At each camera frame: a (synthetic, seeded) feature
-//! vector from flash goes through the int8 heads and the gate fusion, and through small f32
-//! heads, and everything is checked against what the host computed with the same gravcal-nostd
-//! code (`assets/`, written by `gravcal-firmware-assets`):
+//! simulator's float samples directly. At each camera frame: the int8 EfficientNet-Lite0
+//! features of a frame the host rendered from a held-out panorama at the simulator's true
+//! orientation go through the **trained** int8 heads of the shipped model
+//! (`models/default/heads_int8.gchd`, embedded as it is) and the gate fusion, and through
+//! small synthetic f32 heads (an arithmetic check), and everything is checked against what the
+//! host computed with the same gravcal-nostd code (`assets/`, written by
+//! `gravcal-firmware-assets`):
 //! - int8 heads + fusion on the host's prior: **bit-exact**;
 //! - f32 heads + fusion on the host's prior: within [`F32_TOL`] (bit-exactness is reported);
 //! - Mahony on the simulator's float samples vs the host's: within [`MAHONY_TOL_DEG`]
@@ -39,7 +42,8 @@ use gravcal_nostd::heads::{Features, Scratch};
 use gravcal_nostd::mahony::{Mahony, MahonySettings};
 use gravcal_nostd::nalgebra::{Matrix3, Vector3};
 
-static HEADS_INT8: &[u8] = include_bytes!("../assets/heads_int8.bin");
+/// The shipped model's trained int8 heads.
+static HEADS_INT8: &[u8] = include_bytes!("../../models/default/heads_int8.gchd");
 static HEADS_F32: &[u8] = include_bytes!("../assets/heads_f32.bin");
 static FRAMES: &[u8] = include_bytes!("../assets/frames.bin");
 
@@ -126,7 +130,7 @@ fn main() -> ! {
     let golden = Golden::parse(FRAMES).unwrap_or_else(|e| fail(format_args!("frames.bin: {e:?}")));
     let h = golden.header;
     let blob_q =
-        HeadsBlob::parse(HEADS_INT8).unwrap_or_else(|e| fail(format_args!("heads_int8.bin: {e}")));
+        HeadsBlob::parse(HEADS_INT8).unwrap_or_else(|e| fail(format_args!("heads_int8.gchd: {e}")));
     let blob_f =
         HeadsBlob::parse(HEADS_F32).unwrap_or_else(|e| fail(format_args!("heads_f32.bin: {e}")));
     let (dq, df) = (blob_q.dims(), blob_f.dims());
@@ -177,6 +181,8 @@ fn main() -> ! {
     let (mut f32_max_diff, mut f32_bitexact) = (0.0f32, 0u32);
     let mut live_max_deg = 0.0f32;
     let mut int8_bitexact = 0u32;
+    // Angle to the true gravity of the prior and of the fused output, degrees: sum and worst.
+    let (mut prior_err, mut fused_err) = ((0.0f32, 0.0f32), (0.0f32, 0.0f32));
 
     for (i, s) in imu_source::imu_samples(h.seed, h.duration_s).enumerate() {
         let dt = match prev_t {
@@ -295,6 +301,11 @@ fn main() -> ! {
             ));
         }
 
+        let truth = Vector3::from(f.g_true_cam);
+        let (ep, ef) = (angle_deg(&g_prior, &truth), angle_deg(&fused.g_cam, &truth));
+        prior_err = (prior_err.0 + ep, prior_err.1.max(ep));
+        fused_err = (fused_err.0 + ef, fused_err.1.max(ef));
+
         let g = fused.g_cam;
         out::frame(
             frame,
@@ -325,6 +336,13 @@ fn main() -> ! {
     ));
     out::line(format_args!(
         "check live chain on MPU-6050 readings: max {live_max_deg:.4} deg from host (tol {LIVE_TOL_DEG})"
+    ));
+    out::line(format_args!(
+        "accuracy vs true gravity over {n} rendered frames: prior mean {:.3} deg (max {:.3}), fused mean {:.3} deg (max {:.3})",
+        prior_err.0 / n as f32,
+        prior_err.1,
+        fused_err.0 / n as f32,
+        fused_err.1
     ));
     let per_update = mahony_instr / mahony_calls as f32;
     out::line(format_args!(

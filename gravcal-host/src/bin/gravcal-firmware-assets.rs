@@ -1,37 +1,164 @@
-//! Writes the firmware example's assets: `gravcal-firmware-assets DIR` writes
-//! `heads_int8.bin`, `heads_f32.bin`, `frames.bin` and `expected-output.txt` into `DIR`
-//! (atomically, each file renamed into place). See `gravcal_host::firmware_assets`.
+//! Writes the firmware example's assets into `DIR` (atomically, each file renamed into place;
+//! see `gravcal_host::firmware_assets`):
+//!
+//! ```text
+//! gravcal-firmware-assets [--render-features] [--panorama FILE] [--backbone ONNX] [--model DIR] DIR
+//! ```
+//!
+//! - `--render-features` first renders the example's camera frames from the held-out registry
+//!   panorama and runs the backbone on them, writing `rendered-features.bin`, its provenance
+//!   `rendered-features.json` and a contact sheet `rendered-frames.jpg` (needs the backbone,
+//!   fetched on first use, and the registry panoramas of `.ci/fetch-panoramas`);
+//! - then, always: `frames.bin`, `heads_f32.bin` and `expected-output.txt` from
+//!   `DIR/rendered-features.bin` and the model's int8 heads (default `models/default`), which
+//!   the firmware embeds as they are. This step needs neither backbone nor panorama.
+use clap::Parser;
 use gravcal_host::atomic::write_atomic;
-use gravcal_host::firmware_assets::generate;
+use gravcal_host::backbone::assets::sha256_file;
+use gravcal_host::backbone::runtime::{Backbone, RuntimeOptions};
+use gravcal_host::cli_backbone::{BackboneArg, resolve_backbone};
+use gravcal_host::firmware_assets::{
+    PANORAMA_FILE, RENDER_HFOV_DEG, RENDER_SEED, RenderedFeatures, generate, render_camera,
+    render_features,
+};
+use gravcal_host::model::default_model_dir;
+use gravcal_host::panorama::{Panorama, registry_panorama_dir};
+use gravcal_host::render::{RenderSettings, write_jpeg};
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-fn main() -> ExitCode {
-    let Some(dir) = std::env::args_os().nth(1).map(PathBuf::from) else {
-        eprintln!("usage: gravcal-firmware-assets DIR");
-        return ExitCode::from(2);
+#[derive(Parser, Debug)]
+#[command(about = "Writes the firmware example's assets (see gravcal_host::firmware_assets)")]
+struct Args {
+    /// Render the frames and run the backbone first (writes rendered-features.bin).
+    #[arg(long)]
+    render_features: bool,
+    /// Panorama to render (default: the registry's blender_courtyard.exr, a held-out scene).
+    #[arg(long)]
+    panorama: Option<PathBuf>,
+    /// Model folder whose heads_int8.gchd the firmware embeds.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    #[command(flatten)]
+    backbone: BackboneArg,
+    /// Asset folder (firmware-example/assets).
+    dir: PathBuf,
+}
+
+fn write_file(path: &Path, bytes: &[u8]) -> Result<(), String> {
+    write_atomic(path, |w| -> std::io::Result<()> { w.write_all(bytes) })
+        .map_err(|e| format!("writing {}: {e}", path.display()))?;
+    println!("{} ({} bytes)", path.display(), bytes.len());
+    Ok(())
+}
+
+fn render(args: &Args) -> Result<(), String> {
+    let pano_path = match &args.panorama {
+        Some(p) => p.clone(),
+        None => registry_panorama_dir()
+            .map_err(|e| e.to_string())?
+            .join(PANORAMA_FILE),
     };
-    let assets = match generate() {
-        Ok(a) => a,
+    let pano = Panorama::load(&pano_path).map_err(|e| e.to_string())?;
+    let bb_path = resolve_backbone(&args.backbone).map_err(|e| e.to_string())?;
+    let backbone =
+        Backbone::load(&bb_path, RuntimeOptions::default()).map_err(|e| e.to_string())?;
+    let (rendered, images) = render_features(&pano, &backbone).map_err(|e| e.to_string())?;
+    write_file(
+        &args.dir.join("rendered-features.bin"),
+        &rendered.to_bytes(),
+    )?;
+
+    // Contact sheet: the frames at half size, four per row.
+    let (w, h) = (images[0].width() / 2, images[0].height() / 2);
+    let rows = images.len().div_ceil(4) as u32;
+    let mut sheet = image::RgbImage::new(4 * w, rows * h);
+    for (k, img) in images.iter().enumerate() {
+        let small = image::imageops::resize(img, w, h, image::imageops::FilterType::Triangle);
+        image::imageops::replace(
+            &mut sheet,
+            &small,
+            (k as u32 % 4 * w) as i64,
+            (k as u32 / 4 * h) as i64,
+        );
+    }
+    let sheet_path = args.dir.join("rendered-frames.jpg");
+    write_jpeg(&sheet_path, &sheet, 85).map_err(|e| format!("{}: {e}", sheet_path.display()))?;
+    println!("{}", sheet_path.display());
+
+    let cam = render_camera();
+    let s = RenderSettings::default();
+    let sha = |p: &Path| sha256_file(p).map_err(|e| e.to_string());
+    let provenance = serde_json::json!({
+        "written_by": "gravcal-firmware-assets --render-features",
+        "panorama": pano.name,
+        "panorama_sha256": sha(&pano_path)?,
+        "backbone_onnx_sha256": sha(&bb_path)?,
+        "backbone": backbone.manifest().name,
+        "camera": {
+            "model": "pinhole", "width": cam.width, "height": cam.height,
+            "fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy,
+            "hfov_deg": RENDER_HFOV_DEG,
+        },
+        "render": {
+            "seed": RENDER_SEED, "supersample": s.supersample, "blur_steps": s.blur_steps,
+            "exposure_s": s.exposure_s, "shot_gain": s.shot_gain, "read_noise": s.read_noise,
+        },
+        "orientation": "simulator truth (gravcal-nostd sim, Handheld, phone, 200 Hz, seed 2026) \
+                        times the rear camera's nominal phone mount",
+        "frames": rendered.frames.iter().map(|f| f.imu_index).collect::<Vec<_>>(),
+    });
+    let text = serde_json::to_string_pretty(&provenance).map_err(|e| e.to_string())? + "\n";
+    write_file(&args.dir.join("rendered-features.json"), text.as_bytes())
+}
+
+fn run(args: &Args) -> Result<(), String> {
+    if args.render_features {
+        render(args)?;
+    }
+    let feat_path = args.dir.join("rendered-features.bin");
+    let bytes = std::fs::read(&feat_path).map_err(|e| {
+        format!(
+            "{}: {e} (run with --render-features to make it)",
+            feat_path.display()
+        )
+    })?;
+    let rendered =
+        RenderedFeatures::parse(&bytes).map_err(|e| format!("{}: {e}", feat_path.display()))?;
+    let blob_path = args
+        .model
+        .clone()
+        .unwrap_or_else(default_model_dir)
+        .join("heads_int8.gchd");
+    let blob = std::fs::read(&blob_path).map_err(|e| format!("{}: {e}", blob_path.display()))?;
+    let assets = generate(&rendered, &blob).map_err(|e| e.to_string())?;
+    write_file(&args.dir.join("heads_f32.bin"), &assets.heads_f32)?;
+    write_file(&args.dir.join("frames.bin"), &assets.frames)?;
+    write_file(
+        &args.dir.join("expected-output.txt"),
+        assets.expected_output.as_bytes(),
+    )?;
+    let n = assets.errors_deg.len() as f32;
+    let (p, f) = assets
+        .errors_deg
+        .iter()
+        .fold((0.0, 0.0), |(a, b), (x, y)| (a + x, b + y));
+    println!(
+        "angle to the true gravity over {n} frames: prior mean {:.3}°, fused mean {:.3}°",
+        p / n,
+        f / n
+    );
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    match run(&args) {
+        Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
-            return ExitCode::FAILURE;
+            ExitCode::FAILURE
         }
-    };
-    let files: [(&str, &[u8]); 4] = [
-        ("heads_int8.bin", &assets.heads_int8),
-        ("heads_f32.bin", &assets.heads_f32),
-        ("frames.bin", &assets.frames),
-        ("expected-output.txt", assets.expected_output.as_bytes()),
-    ];
-    for (name, bytes) in files {
-        let path = dir.join(name);
-        if let Err(e) = write_atomic(&path, |w| -> std::io::Result<()> { w.write_all(bytes) }) {
-            eprintln!("error writing {}: {e}", path.display());
-            return ExitCode::FAILURE;
-        }
-        println!("{} ({} bytes)", path.display(), bytes.len());
     }
-    ExitCode::SUCCESS
 }
