@@ -207,8 +207,9 @@ fn row_value(layer: &Layer<'_>, o: usize, x: &[f32], xq: &[i8]) -> f32 {
 
 /// Four int8 rows against one quantized input: each input byte is loaded once for four
 /// multiply-accumulates. Integer sums are exact, so this equals four [`dot_i8`] calls bit for
-/// bit; on a Cortex-M4 the whole inference drops from 6.56 to 3.74 instructions per MAC (2.42
-/// with the `arm-dsp` kernel below).
+/// bit; on a Cortex-M4 the whole inference drops from 6.56 to 3.74 instructions per MAC (2.30
+/// with the `arm-dsp` kernel below, 2.02 with `dsp::dot4_pairs`, which `rows4_i8` uses when the
+/// feature is on).
 #[cfg(not(all(feature = "arm-dsp", target_arch = "arm")))]
 #[inline(always)]
 pub fn dot4_i8(rows: [&[u8]; 4], xq: &[i8]) -> [i32; 4] {
@@ -283,7 +284,15 @@ fn rows4_i8(layer: &Layer<'_>, idx: [usize; 4], xq: &[i8]) -> [f32; 4] {
         return idx.map(|o| row_value(layer, o, &[], xq));
     };
     let k = layer.inputs;
-    let acc = dot4_i8(idx.map(|o| &weights[o * k..(o + 1) * k]), &xq[..k]);
+    #[cfg(all(feature = "arm-dsp", target_arch = "arm"))]
+    let fast = if idx[1] == idx[0] + 1 && idx[3] == idx[2] + 1 {
+        crate::dsp::dot4_pairs(weights, k, idx[0], idx[2], &xq[..k])
+    } else {
+        None
+    };
+    #[cfg(not(all(feature = "arm-dsp", target_arch = "arm")))]
+    let fast = None;
+    let acc = fast.unwrap_or_else(|| dot4_i8(idx.map(|o| &weights[o * k..(o + 1) * k]), &xq[..k]));
     core::array::from_fn(|j| {
         let o = idx[j];
         acc[j] as f32 * (f32_at(weight_scales, o) * input_scale) + f32_at(bias, o)
