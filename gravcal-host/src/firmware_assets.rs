@@ -41,7 +41,7 @@
 //! (u32), `C` (u32), then per frame `imu_index` (u32), `g_true_cam` (3 f32) and `C` f32
 //! features.
 
-use crate::backbone::camera::{Camera, Distortion};
+use crate::backbone::camera::Camera;
 use crate::backbone::remap::{Normalization, RemapTable, TargetSpec};
 use crate::backbone::runtime::{Backbone, BackboneError};
 use crate::heads_blob::{BlobBuildError, HeadsWeights};
@@ -252,16 +252,7 @@ impl RenderedFeatures {
 /// The camera the frames are rendered with: a pinhole of [`RENDER_HFOV_DEG`], centred.
 pub fn render_camera() -> Camera {
     let f = (RENDER_WIDTH as f64 / 2.0) / (RENDER_HFOV_DEG.to_radians() / 2.0).tan();
-    Camera::new(
-        RENDER_WIDTH,
-        RENDER_HEIGHT,
-        f,
-        f,
-        (RENDER_WIDTH as f64 - 1.0) / 2.0,
-        (RENDER_HEIGHT as f64 - 1.0) / 2.0,
-        Distortion::None,
-    )
-    .expect("a valid built-in camera")
+    Camera::centred_pinhole(RENDER_WIDTH, RENDER_HEIGHT, f).expect("a valid built-in camera")
 }
 
 /// The IMU sample indices of the example's camera frames.

@@ -10,14 +10,7 @@ fn gravcal() -> Command {
 
 #[test]
 fn demo_runs_end_to_end_and_predict_answers() {
-    if std::env::var_os("GRAVCAL_PANORAMAS").is_none() {
-        common::skip::<()>(
-            "the registry panoramas",
-            "GRAVCAL_PANORAMAS is not set (run .ci/fetch-panoramas)",
-        );
-        return;
-    }
-    let Some(onnx) = common::backbone() else {
+    let Some((_, onnx)) = common::panoramas_and_backbone() else {
         return;
     };
     let out = tempfile::tempdir().unwrap();

@@ -9,24 +9,17 @@ use gravcal_host::backbone::runtime::{Backbone, RuntimeOptions};
 use gravcal_host::firmware_assets::{
     PANORAMA_FILE, RenderedFeatures, feature_scale, render_features,
 };
-use gravcal_host::panorama::{Panorama, registry_panorama_dir};
+use gravcal_host::panorama::Panorama;
 use gravcal_nostd::blob::HeadsBlob;
 use gravcal_nostd::heads::quantize;
 use std::path::PathBuf;
 
 #[test]
 fn committed_features_are_the_backbone_on_the_rendered_frames() {
-    if std::env::var_os("GRAVCAL_PANORAMAS").is_none() {
-        common::skip::<()>(
-            "the registry panoramas",
-            "GRAVCAL_PANORAMAS is not set (run .ci/fetch-panoramas)",
-        );
-        return;
-    }
-    let Some(onnx) = common::backbone() else {
+    let Some((panoramas, onnx)) = common::panoramas_and_backbone() else {
         return;
     };
-    let pano = Panorama::load(&registry_panorama_dir().unwrap().join(PANORAMA_FILE)).unwrap();
+    let pano = Panorama::load(&panoramas.join(PANORAMA_FILE)).unwrap();
     let backbone = Backbone::load(&onnx, RuntimeOptions::default()).unwrap();
     let (fresh, images) = render_features(&pano, &backbone).unwrap();
     assert_eq!(images.len(), 12);

@@ -71,6 +71,24 @@ macro_rules! row_chunk {
     };
 }
 
+/// One 4-byte chunk of the input against the four rows: unpack the input, [`row_chunk`] per
+/// row, advance the row pointers (the input pointer advances with its load).
+macro_rules! four_rows_chunk {
+    () => {
+        concat!(
+            "ldr {t}, [{x}], #4\n",
+            "sxtb16 {xo}, {t}, ror #8\n",
+            "sxtb16 {xe}, {t}\n",
+            row_chunk!("ldr {t}, [{p01}]", "a0"),
+            row_chunk!("ldr {t}, [{p01}, {k}]", "a1"),
+            row_chunk!("ldr {t}, [{p23}]", "a2"),
+            row_chunk!("ldr {t}, [{p23}, {k}]", "a3"),
+            "adds {p01}, #4\n",
+            "adds {p23}, #4\n",
+        )
+    };
+}
+
 /// Rows `o01`, `o01 + 1`, `o23`, `o23 + 1` of the row-major int8 matrix `w` (`k` columns)
 /// against the int8 vector `x` (`k` values): one hand-scheduled loop over two 4-byte chunks per
 /// pass. The portable-shaped kernel (`heads::dot4_i8`) keeps four row pointers, which with the
@@ -104,24 +122,8 @@ pub(crate) fn dot4_pairs(w: &[u8], k: usize, o01: usize, o23: usize, x: &[i8]) -
         core::arch::asm!(
             "push {{{t}}}",
             "2:",
-            "ldr {t}, [{x}], #4",
-            "sxtb16 {xo}, {t}, ror #8",
-            "sxtb16 {xe}, {t}",
-            row_chunk!("ldr {t}, [{p01}]", "a0"),
-            row_chunk!("ldr {t}, [{p01}, {k}]", "a1"),
-            row_chunk!("ldr {t}, [{p23}]", "a2"),
-            row_chunk!("ldr {t}, [{p23}, {k}]", "a3"),
-            "adds {p01}, #4",
-            "adds {p23}, #4",
-            "ldr {t}, [{x}], #4",
-            "sxtb16 {xo}, {t}, ror #8",
-            "sxtb16 {xe}, {t}",
-            row_chunk!("ldr {t}, [{p01}]", "a0"),
-            row_chunk!("ldr {t}, [{p01}, {k}]", "a1"),
-            row_chunk!("ldr {t}, [{p23}]", "a2"),
-            row_chunk!("ldr {t}, [{p23}, {k}]", "a3"),
-            "adds {p01}, #4",
-            "adds {p23}, #4",
+            four_rows_chunk!(),
+            four_rows_chunk!(),
             "ldr {t}, [sp]",
             "cmp {x}, {t}",
             "bne 2b",

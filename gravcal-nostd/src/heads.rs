@@ -284,15 +284,17 @@ fn rows4_i8(layer: &Layer<'_>, idx: [usize; 4], xq: &[i8]) -> [f32; 4] {
         return idx.map(|o| row_value(layer, o, &[], xq));
     };
     let k = layer.inputs;
+    let portable = || dot4_i8(idx.map(|o| &weights[o * k..(o + 1) * k]), &xq[..k]);
+    // With `arm-dsp` the hand-scheduled loop takes the usual row pairs (o, o + 1), (p, p + 1).
     #[cfg(all(feature = "arm-dsp", target_arch = "arm"))]
-    let fast = if idx[1] == idx[0] + 1 && idx[3] == idx[2] + 1 {
+    let acc = if idx[1] == idx[0] + 1 && idx[3] == idx[2] + 1 {
         crate::dsp::dot4_pairs(weights, k, idx[0], idx[2], &xq[..k])
     } else {
         None
-    };
+    }
+    .unwrap_or_else(portable);
     #[cfg(not(all(feature = "arm-dsp", target_arch = "arm")))]
-    let fast = None;
-    let acc = fast.unwrap_or_else(|| dot4_i8(idx.map(|o| &weights[o * k..(o + 1) * k]), &xq[..k]));
+    let acc = portable();
     core::array::from_fn(|j| {
         let o = idx[j];
         acc[j] as f32 * (f32_at(weight_scales, o) * input_scale) + f32_at(bias, o)

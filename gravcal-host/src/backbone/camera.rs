@@ -118,7 +118,12 @@ impl Camera {
     /// nominal focal length. With a pinhole target on the same axis the remap is then a
     /// plain crop-and-resize, whatever the focal length.
     pub fn for_photo(width: usize, height: usize) -> Result<Self, CameraError> {
-        let f = width.max(height) as f64;
+        Self::centred_pinhole(width, height, width.max(height) as f64)
+    }
+
+    /// A distortion-free camera with square pixels of focal length `f` (pixels) and the
+    /// principal point at the image centre.
+    pub fn centred_pinhole(width: usize, height: usize, f: f64) -> Result<Self, CameraError> {
         Self::new(
             width,
             height,

@@ -65,6 +65,18 @@ pub fn backbone() -> Option<PathBuf> {
     }
 }
 
+/// The registry panoramas' folder (`$GRAVCAL_PANORAMAS`, set by `.ci/fetch-panoramas`) and
+/// the cached Lite0 ONNX backbone, for the tests that render frames and run the backbone.
+pub fn panoramas_and_backbone() -> Option<(PathBuf, PathBuf)> {
+    let Some(dir) = std::env::var_os("GRAVCAL_PANORAMAS") else {
+        return skip(
+            "the registry panoramas",
+            "GRAVCAL_PANORAMAS is not set (run .ci/fetch-panoramas)",
+        );
+    };
+    Some((PathBuf::from(dir), backbone()?))
+}
+
 /// The checkpoint of Lite0.
 pub fn weights() -> Option<PathBuf> {
     let _g = LOCK.lock().unwrap_or_else(|e| e.into_inner());
