@@ -388,10 +388,10 @@ fn check_frame(f: &FramePrediction) -> Result<(), MetricsError> {
     if !(f.nongravity_ratio.is_finite() && f.nongravity_ratio >= 0.0) {
         return Err(bad("nongravity_ratio", f.nongravity_ratio, "finite, ≥ 0"));
     }
-    if let Some(t) = f.tau {
-        if !(0.0..=1.0).contains(&t) {
-            return Err(bad("tau", t, "0 to 1"));
-        }
+    if let Some(t) = f.tau
+        && !(0.0..=1.0).contains(&t)
+    {
+        return Err(bad("tau", t, "0 to 1"));
     }
     Ok(())
 }

@@ -212,7 +212,7 @@ impl RecordingSpec {
         if self.video && self.format != Format::Stray {
             return bad("--video is for the Stray layout (EuRoC stores PNG frames)");
         }
-        if self.video && (self.width % 2 != 0 || self.height % 2 != 0) {
+        if self.video && (!self.width.is_multiple_of(2) || !self.height.is_multiple_of(2)) {
             return bad("--video needs an even width and height (HEVC 4:2:0)");
         }
         let mut cfg = self.preset.session(0);
@@ -221,12 +221,12 @@ impl RecordingSpec {
             (self.imu_rate_hz, "--imu-rate", 10.0, 10_000.0),
             (self.duration_s, "--duration", 1.0, 36_000.0),
         ] {
-            if let Some(v) = v {
-                if !(v.is_finite() && (lo..=hi).contains(&v)) {
-                    return Err(RecordingSimError::Settings(format!(
-                        "{name} {v} is outside {lo}-{hi}"
-                    )));
-                }
+            if let Some(v) = v
+                && !(v.is_finite() && (lo..=hi).contains(&v))
+            {
+                return Err(RecordingSimError::Settings(format!(
+                    "{name} {v} is outside {lo}-{hi}"
+                )));
             }
         }
         cfg.fps = self.fps.unwrap_or(cfg.fps);

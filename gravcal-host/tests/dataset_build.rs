@@ -15,7 +15,7 @@ use gravcal_nostd::mahony::MahonySettings;
 fn write_panorama(path: &Path, seed: u32) {
     let (w, h) = (512u32, 256u32);
     let img = image::RgbImage::from_fn(w, h, |x, y| {
-        let post = (x / 8 + seed) % 5 == 0 && y > h / 3;
+        let post = (x / 8 + seed).is_multiple_of(5) && y > h / 3;
         if post {
             image::Rgb([(x % 200) as u8 + 40, 60, 30])
         } else if y < h / 2 {

@@ -100,7 +100,7 @@ macro_rules! four_rows_chunk {
 /// multiple of 8, `x` has `k` values and the four rows lie inside `w`.
 #[inline(always)]
 pub(crate) fn dot4_pairs(w: &[u8], k: usize, o01: usize, o23: usize, x: &[i8]) -> Option<[i32; 4]> {
-    if k == 0 || k % 8 != 0 || x.len() != k {
+    if k == 0 || !k.is_multiple_of(8) || x.len() != k {
         return None;
     }
     let end01 = o01.checked_add(2)?.checked_mul(k)?;

@@ -404,11 +404,11 @@ pub fn infer_observed<const C: usize, const H: usize>(
             for (d, &v) in film.iter_mut().zip(values) {
                 *d = v as f32 * scale;
             }
-            if let LayerData::Int8 { input_scale, .. } = blob.layer(LayerId::Img1).data {
-                if input_scale.to_bits() == scale.to_bits() {
-                    q[..c].copy_from_slice(values);
-                    direct_q = true;
-                }
+            if let LayerData::Int8 { input_scale, .. } = blob.layer(LayerId::Img1).data
+                && input_scale.to_bits() == scale.to_bits()
+            {
+                q[..c].copy_from_slice(values);
+                direct_q = true;
             }
         }
     }

@@ -1072,11 +1072,11 @@ impl HumanGen {
             self.pending_return = None;
             self.hold_until = t;
         }
-        if let Some(m) = self.mv {
-            if t >= m.end() {
-                self.mv = None;
-                self.hold_until = t + self.hold_duration(rng);
-            }
+        if let Some(m) = self.mv
+            && t >= m.end()
+        {
+            self.mv = None;
+            self.hold_until = t + self.hold_duration(rng);
         }
         if self.mv.is_none() && t >= self.hold_until {
             self.plan_move(t, q, rng);

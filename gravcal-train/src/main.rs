@@ -47,9 +47,10 @@ struct Cli {
     /// Do not calibrate the gate on the validation split.
     #[arg(long)]
     no_gate_calibration: bool,
-    /// int8 activation-calibration frames from the train split.
-    #[arg(long, default_value_t = DEFAULT_CALIBRATION_FRAMES)]
-    calibration_frames: usize,
+    /// int8 activation-calibration frames, a seeded subset of the train split (default:
+    /// every training frame).
+    #[arg(long)]
+    calibration_frames: Option<usize>,
 }
 
 fn parse_hidden(s: &str) -> Result<(usize, usize, usize), String> {
@@ -83,7 +84,7 @@ fn main() -> ExitCode {
             calibrate_gate: !cli.no_gate_calibration,
             progress: true,
         },
-        calibration_frames: cli.calibration_frames,
+        calibration_frames: cli.calibration_frames.unwrap_or(DEFAULT_CALIBRATION_FRAMES),
         command_line: std::env::args().collect::<Vec<_>>().join(" "),
         echo: true,
     };

@@ -8,8 +8,10 @@ use gravcal_host::dataset::{Dataset, Split};
 use std::io::Write;
 use std::path::PathBuf;
 
-/// Default size of the int8 calibration subset of the train split.
-pub const DEFAULT_CALIBRATION_FRAMES: usize = 512;
+/// Default size of the int8 calibration subset of the train split: every training frame.
+/// (On the default model's test split a 512-frame subset gave int8 vs f32 P99 4.96°, all 2340
+/// training frames 1.23°; calibrating is one f32 pass, so there is no reason to subsample.)
+pub const DEFAULT_CALIBRATION_FRAMES: usize = usize::MAX;
 
 /// What a run needs beyond [`TrainConfig`].
 #[derive(Clone, Debug)]

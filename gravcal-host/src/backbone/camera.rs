@@ -41,6 +41,10 @@ pub struct Camera {
 }
 
 /// Why a camera description is not usable.
+/// Largest accepted image side, pixels (far above any camera sensor; a `sensor.yaml`
+/// `resolution` of 1e300 would otherwise saturate to `usize::MAX`).
+pub const MAX_IMAGE_SIDE: usize = 65_536;
+
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CameraError {
     #[error("camera parameter `{0}` is not finite")]
@@ -49,6 +53,8 @@ pub enum CameraError {
     Focal { fx: f64, fy: f64 },
     #[error("image size {width}×{height} is empty")]
     EmptySize { width: usize, height: usize },
+    #[error("image size {width}×{height} is beyond {MAX_IMAGE_SIDE} pixels a side")]
+    HugeSize { width: usize, height: usize },
     #[error("camera file: missing key `{0}`")]
     MissingKey(&'static str),
     #[error("camera file, key `{key}`: {message}")]
@@ -139,6 +145,12 @@ impl Camera {
     pub fn validate(&self) -> Result<(), CameraError> {
         if self.width == 0 || self.height == 0 {
             return Err(CameraError::EmptySize {
+                width: self.width,
+                height: self.height,
+            });
+        }
+        if self.width > MAX_IMAGE_SIDE || self.height > MAX_IMAGE_SIDE {
+            return Err(CameraError::HugeSize {
                 width: self.width,
                 height: self.height,
             });
@@ -314,10 +326,16 @@ impl Camera {
             });
         }
         let res = yaml_list(text, "resolution")?;
-        if res.len() != 2 || res.iter().any(|r| *r < 1.0 || r.fract() != 0.0) {
+        if res.len() != 2
+            || res
+                .iter()
+                .any(|r| !(1.0..=MAX_IMAGE_SIDE as f64).contains(r) || r.fract() != 0.0)
+        {
             return Err(CameraError::Value {
                 key: "resolution",
-                message: format!("expected [width, height] as positive integers, got {res:?}"),
+                message: format!(
+                    "expected [width, height] as integers in 1..={MAX_IMAGE_SIDE}, got {res:?}"
+                ),
             });
         }
         let dist_model = yaml_scalar(text, "distortion_model").unwrap_or_else(|_| "none".into());
@@ -522,6 +540,28 @@ distortion_coefficients: [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]\n
 
     const TUMVI: &str = "camera_model: pinhole\nintrinsics: [190.97847715128717, 190.9733070521226, 254.93170605935475, 256.8974428996504]\n\
 distortion_model: equidistant\ndistortion_coefficients: [0.0034823894022493434, 0.0007150348452162257, -0.0020532361418706202, 0.00020293673591811182]\nresolution: [512, 512]\n";
+
+    /// A resolution of 1e300 (an integer to f64) saturated to `usize::MAX` before.
+    #[test]
+    fn absurd_resolutions_are_refused() {
+        for res in ["[1e300, 480]", "[752, 65537]", "[0, 480]", "[752.5, 480]"] {
+            let yaml = EUROC.replace("[752, 480]", res);
+            let e = Camera::from_sensor_yaml(&yaml).unwrap_err();
+            assert!(
+                matches!(
+                    e,
+                    CameraError::Value {
+                        key: "resolution",
+                        ..
+                    }
+                ),
+                "{res}: {e}"
+            );
+        }
+        assert!(Camera::from_sensor_yaml(&EUROC.replace("[752, 480]", "[65536, 480]")).is_ok());
+        let e = Camera::new(65_537, 10, 1.0, 1.0, 5.0, 5.0, Distortion::None).unwrap_err();
+        assert!(matches!(e, CameraError::HugeSize { .. }), "{e}");
+    }
 
     #[test]
     fn parses_euroc_sensor_yaml() {

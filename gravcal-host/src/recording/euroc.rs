@@ -454,7 +454,8 @@ mod tests {
             pose(0.010, Quaternion::new(0.0, 0.0, 0.0, 1.0)),
             pose(0.015, Quaternion::new(0.0, 0.00015, 0.0, 1.0)),
         ];
-        for k in 0..=300 {
+        // Up to the last pose (not past it: no pose after it to interpolate towards).
+        for k in 0..300 {
             let t = k as f64 * 0.00005;
             let q = interpolate(&poses, t).unwrap();
             assert!(
