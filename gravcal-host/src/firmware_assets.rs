@@ -388,7 +388,8 @@ pub fn generate(
             continue;
         }
         let rf = &rendered.frames[frame];
-        let g_prior_cam = r * out.g_body().into_inner();
+        let g_imu = out.g_body();
+        let g_prior_cam = r * g_imu.into_inner();
         let g_prior = try_normalize(&g_prior_cam).ok_or(AssetsError::TooShort)?;
         let inv = 1.0 / scale;
         let fq: Vec<i8> = rf
@@ -397,7 +398,7 @@ pub fn generate(
             .map(|&v| heads::quantize(v, inv))
             .collect();
         frames.extend_from_slice(&(i as u32).to_le_bytes());
-        push_f32s(&mut frames, out.g_body().as_slice());
+        push_f32s(&mut frames, g_imu.as_slice());
         push_f32s(&mut frames, g_prior_cam.as_slice());
         push_f32s(&mut frames, &rf.g_true_cam);
         frames.extend(fq.iter().map(|&v| v as u8));
