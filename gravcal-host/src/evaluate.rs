@@ -151,18 +151,12 @@ pub fn evaluate(
 
 /// Mean remap and backbone times, ms, over up to 10 frames with an image and a camera.
 pub fn measure_latency(data: &Dataset, dataset: &Path, backbone: &Backbone) -> Latency {
-    let m = backbone.manifest();
-    let spec = TargetSpec {
-        width: m.input_width,
-        height: m.input_height,
-        ..TargetSpec::default()
-    };
     let (mut remap_ms, mut bb_ms, mut n) = (0.0, 0.0, 0usize);
     for r in data.rows.iter().take(10) {
         let Ok(cam) = read_camera(dataset, &r.session) else {
             continue;
         };
-        let Ok(table) = RemapTable::new(&cam, &spec, &Normalization::from_manifest(m)) else {
+        let Ok(table) = RemapTable::for_manifest(&cam, backbone.manifest()) else {
             continue;
         };
         let Ok(frame) = load_rgb8(Path::new(&r.image)) else {

@@ -42,7 +42,7 @@
 //! features.
 
 use crate::backbone::camera::Camera;
-use crate::backbone::remap::{Normalization, RemapTable, TargetSpec};
+use crate::backbone::remap::RemapTable;
 use crate::backbone::runtime::{Backbone, BackboneError};
 use crate::heads_blob::{BlobBuildError, HeadsWeights};
 use crate::panorama::Panorama;
@@ -268,13 +268,7 @@ pub fn render_features(
     backbone: &Backbone,
 ) -> Result<(RenderedFeatures, Vec<image::RgbImage>), AssetsError> {
     let camera = render_camera();
-    let m = backbone.manifest();
-    let spec = TargetSpec {
-        width: m.input_width,
-        height: m.input_height,
-        ..TargetSpec::default()
-    };
-    let remap = RemapTable::new(&camera, &spec, &Normalization::from_manifest(m))
+    let remap = RemapTable::for_manifest(&camera, backbone.manifest())
         .map_err(|e| AssetsError::Camera(e.to_string()))?;
     let mut rng = SimRng::new(RENDER_SEED, 0x6677_7265);
     let settings = RenderSettings::default();

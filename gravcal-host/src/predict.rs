@@ -6,7 +6,7 @@ use serde::Serialize;
 
 use crate::backbone::camera::{Camera, Distortion};
 use crate::backbone::image_input::{RgbFrame, load_rgb8};
-use crate::backbone::remap::{Normalization, RemapTable, TargetSpec};
+use crate::backbone::remap::RemapTable;
 use crate::backbone::runtime::Backbone;
 use crate::model::{Model, ModelError};
 
@@ -111,13 +111,7 @@ impl Predictor {
 
     /// The remap of a camera to the backbone's input.
     pub fn remap_for(&self, camera: &Camera) -> Result<RemapTable, PredictError> {
-        let m = self.backbone.manifest();
-        let spec = TargetSpec {
-            width: m.input_width,
-            height: m.input_height,
-            ..TargetSpec::default()
-        };
-        RemapTable::new(camera, &spec, &Normalization::from_manifest(m))
+        RemapTable::for_manifest(camera, self.backbone.manifest())
             .map_err(|e| PredictError::Camera(e.to_string()))
     }
 

@@ -193,6 +193,17 @@ pub fn source_point(
 }
 
 impl RemapTable {
+    /// The table from `src` to the input of the backbone described by `manifest`: the default
+    /// [`TargetSpec`] at the manifest's input size, with its normalization fused in.
+    pub fn for_manifest(src: &Camera, manifest: &Manifest) -> Result<Self, RemapError> {
+        let spec = TargetSpec {
+            width: manifest.input_width,
+            height: manifest.input_height,
+            ..TargetSpec::default()
+        };
+        Self::new(src, &spec, &Normalization::from_manifest(manifest))
+    }
+
     /// Builds the table.
     pub fn new(src: &Camera, spec: &TargetSpec, norm: &Normalization) -> Result<Self, RemapError> {
         if norm.mean.iter().any(|m| !m.is_finite())

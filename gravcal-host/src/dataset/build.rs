@@ -30,7 +30,7 @@ use super::format::{
 };
 use crate::backbone::camera::Camera;
 use crate::backbone::image_input::load_rgb8;
-use crate::backbone::remap::{Normalization, RemapTable, TargetSpec};
+use crate::backbone::remap::RemapTable;
 use crate::backbone::runtime::Backbone;
 use crate::recording::{Format, PoseFrame, Recording, read_recording};
 use crate::sequence_prior::sequence_prior;
@@ -148,13 +148,7 @@ pub fn process_recording(
     }
     let first = load_rgb8(frames[0].1).map_err(|e| e.to_string())?;
     let camera = recording_camera(rec, first.width, first.height)?;
-    let m = backbone.manifest();
-    let spec = TargetSpec {
-        width: m.input_width,
-        height: m.input_height,
-        ..TargetSpec::default()
-    };
-    let table = RemapTable::new(&camera, &spec, &Normalization::from_manifest(m))
+    let table = RemapTable::for_manifest(&camera, backbone.manifest())
         .map_err(|e| format!("remap: {e}"))?;
     let features: Vec<Vec<f32>> = frames
         .par_iter()
