@@ -27,6 +27,7 @@ mod imu_source;
 mod measure;
 mod out;
 mod sqrt_check;
+mod telemetry;
 
 use core::cell::RefCell;
 use cortex_m_rt::entry;
@@ -112,6 +113,10 @@ fn main() -> ! {
     measure::paint_stack();
     let cp = cortex_m::Peripherals::take().unwrap_or_else(|| fail(format_args!("peripherals")));
     let mut counter = measure::InstrCounter::new(cp.SYST);
+    let dp = stm32f4::stm32f405::Peripherals::take()
+        .unwrap_or_else(|| fail(format_args!("device peripherals")));
+    let mut telemetry =
+        telemetry::Telemetry::new(telemetry::Usart2::new(dp.USART2, &dp.RCC, &dp.GPIOA));
     let (ipt, overhead) = counter.calibrate();
     out::line(format_args!(
         "gravcal-firmware-example on STM32F405 (QEMU netduinoplus2)"
@@ -301,6 +306,15 @@ fn main() -> ! {
             ));
         }
 
+        // What a flight controller would send: the live chain's attitude and τ, as MAVLink v2.
+        let time_boot_ms = (s.t_s * 1000.0) as u32;
+        let gyro: Vector3<f32> = reading.gyro_rad_s.into();
+        match telemetry.send_frame(time_boot_ms, &out_bus, &gyro, &r_imu_to_cam, &live) {
+            Ok(true) => {}
+            Ok(false) => fail(format_args!("frame {frame}: no corrected attitude")),
+            Err(e) => match e {},
+        }
+
         let truth = Vector3::from(f.g_true_cam);
         let (ep, ef) = (angle_deg(&g_prior, &truth), angle_deg(&fused.g_cam, &truth));
         prior_err = (prior_err.0 + ep, prior_err.1.max(ep));
@@ -325,6 +339,11 @@ fn main() -> ! {
     }
 
     let n = h.n_frames;
+    out::line(format_args!(
+        "telemetry: {} MAVLink v2 messages on USART2 ({} baud; ATTITUDE_QUATERNION, NAMED_VALUE_FLOAT gc_tau, DEBUG_VECT gc_g_cam per frame)",
+        telemetry.sent,
+        telemetry::BAUD
+    ));
     out::line(format_args!(
         "check int8 heads+fusion bit-exact vs host: {int8_bitexact}/{n}"
     ));

@@ -168,6 +168,32 @@ pub fn gravity_in_body(q_body_to_world: &UnitQuaternion<f32>) -> UnitVec3 {
     Unit::new_normalize(-up_in_body(q_body_to_world))
 }
 
+/// The attitude `q_body_to_world` re-tilted so that its gravity direction in the body frame
+/// becomes `g_body` (any length), by the smallest rotation of the body: the heading changes only
+/// as much as the tilt change forces. This is how a corrected gravity (GravCal's `g_cam`, taken
+/// back to the IMU frame) becomes a corrected attitude, e.g. for a flight controller's
+/// telemetry. `None` when `g_body` has no direction or points almost exactly opposite to the
+/// attitude's own gravity (within about 0.04°: the smallest rotation is then not unique).
+///
+/// `Δ` (body frame) takes the old gravity onto the new one, `Δ g_old = g_new`; then
+/// `R' = R Δᵀ` gives `R'ᵀ (−e_z) = Δ Rᵀ (−e_z) = g_new`. `Δ` comes from the half-way formula
+/// `normalize(1 + a·b, a × b)`, which, unlike an `acos`-based angle, stays accurate for the
+/// hundredths of a degree a fusion step usually moves.
+pub fn with_gravity(
+    q_body_to_world: &UnitQuaternion<f32>,
+    g_body: &Vec3,
+) -> Option<UnitQuaternion<f32>> {
+    let b = try_normalize(g_body)?.into_inner();
+    let a = gravity_in_body(q_body_to_world).into_inner();
+    let w = 1.0 + a.dot(&b);
+    if w <= 2e-7 {
+        return None;
+    }
+    let v = a.cross(&b);
+    let delta = quat_from_wxyz(w, v.x, v.y, v.z)?;
+    Some(q_body_to_world * delta.inverse())
+}
+
 /// Whether `r` is a proper rotation (orthonormal, determinant +1) within `tol`.
 pub fn is_rotation(r: &Matrix3<f32>, tol: f32) -> bool {
     r.iter().all(|v| v.is_finite())
@@ -179,6 +205,26 @@ pub fn is_rotation(r: &Matrix3<f32>, tol: f32) -> bool {
 mod tests {
     use super::*;
     use core::f32::consts::PI;
+
+    #[test]
+    fn with_gravity_keeps_heading_and_resolves_hundredths_of_a_degree() {
+        // Level, heading 30° about world Z.
+        let q = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 30f32.to_radians());
+        assert_eq!(with_gravity(&q, &Vector3::new(0.0, 0.0, -1.0)), Some(q));
+        // A 0.02° tilt about body X: the result's gravity is that direction, the heading
+        // (yaw of the body X axis in the world) unchanged.
+        let t = 0.02f32.to_radians();
+        let g = Vector3::new(0.0, libm::sinf(t), -libm::cosf(t));
+        let q2 = with_gravity(&q, &g).unwrap();
+        assert!(angle_rad(&gravity_in_body(&q2), &g) < 2e-6);
+        assert!((q.angle_to(&q2) - t).abs() < 2e-6, "{}", q.angle_to(&q2));
+        let x_world = q2 * Vector3::x();
+        let yaw = libm::atan2f(x_world.y, x_world.x).to_degrees();
+        assert!((yaw - 30.0).abs() < 1e-3, "{yaw}");
+        // No direction, or exactly upside down: no unique answer.
+        assert_eq!(with_gravity(&q, &Vector3::zeros()), None);
+        assert_eq!(with_gravity(&q, &Vector3::new(0.0, 0.0, 1.0)), None);
+    }
 
     #[test]
     fn angle_is_precise_near_zero_and_pi() {

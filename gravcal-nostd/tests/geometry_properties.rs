@@ -2,8 +2,8 @@
 //! preserved, rotations stay proper, the angular error is symmetric and lies in [0°, 180°],
 //! and Procrustes answers with a proper rotation for any finite input it accepts.
 use gravcal_nostd::geometry::{
-    Vec3, angle_deg, apply_correction, cv_to_output, matrix_to_quat, output_to_cv, quat_from_wxyz,
-    quat_to_matrix, rot_x, rot_y, tilt_deg, try_normalize,
+    Vec3, angle_deg, apply_correction, cv_to_output, gravity_in_body, matrix_to_quat, output_to_cv,
+    quat_from_wxyz, quat_to_matrix, rot_x, rot_y, tilt_deg, try_normalize, with_gravity,
 };
 use gravcal_nostd::nalgebra::{Matrix3, Vector3};
 use gravcal_nostd::procrustes::Procrustes;
@@ -74,6 +74,28 @@ proptest! {
         // rotating back recovers the input.
         let back = rot_x(-ax) * (rot_y(-ay) * c.into_inner());
         prop_assert!(angle_deg(&back, &u) < 0.05, "{}", angle_deg(&back, &u));
+    }
+
+    #[test]
+    fn with_gravity_retilts_by_the_smallest_rotation(w in -1.0f32..1.0, x in -1.0f32..1.0,
+                                                    y in -1.0f32..1.0, z in -1.0f32..1.0,
+                                                    g in direction()) {
+        let Some(q) = quat_from_wxyz(w, x, y, z) else { return Ok(()) };
+        let g_old = gravity_in_body(&q);
+        let turn = angle_deg(&g_old, &g);
+        match with_gravity(&q, &g) {
+            Some(q2) => {
+                prop_assert!((q2.norm() - 1.0).abs() < 1e-5);
+                // The new attitude's gravity is the requested direction...
+                let e = angle_deg(&gravity_in_body(&q2), &g);
+                prop_assert!(e < 0.01, "gravity {e}° off");
+                // ...reached by the smallest rotation: the attitude turns by the angle between
+                // the two gravity directions, not more.
+                let moved = q.angle_to(&q2).to_degrees();
+                prop_assert!((moved - turn).abs() < 0.02, "moved {moved}°, tilt changed {turn}°");
+            }
+            None => prop_assert!(turn > 179.9, "refused a {turn}° change"),
+        }
     }
 
     #[test]
