@@ -165,6 +165,46 @@ fn table_equals_direct_reprojection() {
 }
 
 #[test]
+fn sse2_kernel_equals_the_portable_loop_bit_for_bit() {
+    // Stretch over a whole pinhole frame reaches the last row and column, where the SSE2
+    // kernel's 8-byte loads would overrun and it falls back to the portable pixel.
+    let norm = Normalization {
+        mean: [127.0, 120.0, 110.0],
+        std: [128.0, 60.0, 50.0],
+    };
+    let pinhole = Camera::new(640, 480, 500.0, 500.0, 319.5, 239.5, Distortion::None).unwrap();
+    for cam in [euroc(), tumvi(), pinhole] {
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let frame: Vec<u8> = (0..cam.width * cam.height * 3)
+            .map(|_| {
+                seed = seed
+                    .wrapping_mul(6_364_136_223_846_793_005)
+                    .wrapping_add(1_442_695_040_888_963_407);
+                (seed >> 56) as u8
+            })
+            .collect();
+        for aspect in [Aspect::CenterCrop, Aspect::Stretch] {
+            let spec = TargetSpec {
+                aspect,
+                ..TargetSpec::default()
+            };
+            let table = RemapTable::new(&cam, &spec, &norm).unwrap();
+            let fast = table.apply_to_vec(&frame, cam.width, cam.height).unwrap();
+            let mut slow = vec![f32::NAN; table.output_len()];
+            table
+                .apply_portable(&frame, cam.width, cam.height, &mut slow)
+                .unwrap();
+            let differ = fast
+                .iter()
+                .zip(&slow)
+                .filter(|(a, b)| a.to_bits() != b.to_bits())
+                .count();
+            assert_eq!(differ, 0, "{aspect:?} {}×{}", cam.width, cam.height);
+        }
+    }
+}
+
+#[test]
 fn remap_keeps_camera_orientation() {
     // The target camera only removes distortion: a direction seen by the target at pixel
     // (u, v) is sampled where the source camera sees the same direction. So gravity in

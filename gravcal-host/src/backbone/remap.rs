@@ -159,6 +159,11 @@ impl TargetPinhole {
     }
 }
 
+/// How many output pixels ahead the SSE2 kernel prefetches the source: about 13 cache lines
+/// of a 1920-pixel row at the usual 8.6-pixel step (16 to 64 measured alike; 8 and 448 slower).
+#[cfg(target_arch = "x86_64")]
+const PREFETCH_TAPS: usize = 32;
+
 /// One output pixel: byte offset of the top-left neighbour in the RGB8 frame and the
 /// bilinear weights of (top-left, top-right, bottom-left, bottom-right).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -273,13 +278,45 @@ impl RemapTable {
     }
 
     /// Remaps an RGB8 frame (`width × height × 3` bytes, row-major, interleaved) into `out`,
-    /// planar CHW `f32`, normalized.
+    /// planar CHW `f32`, normalized. On x86-64 an SSE2 kernel does it (bit-identical to
+    /// [`RemapTable::apply_portable`]).
     pub fn apply(
         &self,
         frame: &[u8],
         width: usize,
         height: usize,
         out: &mut [f32],
+    ) -> Result<(), RemapError> {
+        self.check(frame, width, height, out)?;
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: SSE2 is part of the x86-64 baseline; every x86-64 CPU has it.
+        unsafe {
+            self.apply_sse2(frame, width * 3, out)
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        self.portable(frame, width * 3, out);
+        Ok(())
+    }
+
+    /// [`RemapTable::apply`] with the portable per-pixel loop, on every target.
+    pub fn apply_portable(
+        &self,
+        frame: &[u8],
+        width: usize,
+        height: usize,
+        out: &mut [f32],
+    ) -> Result<(), RemapError> {
+        self.check(frame, width, height, out)?;
+        self.portable(frame, width * 3, out);
+        Ok(())
+    }
+
+    fn check(
+        &self,
+        frame: &[u8],
+        width: usize,
+        height: usize,
+        out: &[f32],
     ) -> Result<(), RemapError> {
         if (width, height) != (self.src_width, self.src_height) {
             return Err(RemapError::FrameSize {
@@ -302,33 +339,105 @@ impl RemapTable {
                 expected: self.output_len(),
             });
         }
+        Ok(())
+    }
+
+    /// The per-pixel loop; `row` is the frame's row stride in bytes, sizes are checked.
+    fn portable(&self, frame: &[u8], row: usize, out: &mut [f32]) {
         let plane = self.taps.len();
         let (r_out, rest) = out.split_at_mut(plane);
         let (g_out, b_out) = rest.split_at_mut(plane);
-        let row = width * 3;
-        let [sr, sg, sb] = self.scale;
-        let [br, bg, bb] = self.bias;
         let outs = r_out.iter_mut().zip(g_out.iter_mut()).zip(b_out.iter_mut());
         for (tap, ((r, g), b)) in self.taps.iter().zip(outs) {
+            if let Some([vr, vg, vb]) = self.pixel(tap, frame, row) {
+                (*r, *g, *b) = (vr, vg, vb);
+            }
+        }
+    }
+
+    /// One output pixel, normalized, or `None` if its 2×2 neighbourhood is not in `frame`
+    /// (never for a table applied to the frame size it was built for).
+    #[inline(always)]
+    fn pixel(&self, tap: &Tap, frame: &[u8], row: usize) -> Option<[f32; 3]> {
+        let o = tap.offset as usize;
+        let (top, bot) = (frame.get(o..o + 6)?, frame.get(o + row..o + row + 6)?);
+        let [w0, w1, w2, w3] = tap.w;
+        let px = |c: usize| {
+            w0 * f32::from(top[c])
+                + w1 * f32::from(top[c + 3])
+                + w2 * f32::from(bot[c])
+                + w3 * f32::from(bot[c + 3])
+        };
+        // Plain multiply-add: `mul_add` is a slow libm call without the FMA feature.
+        Some([0, 1, 2].map(|c| px(c) * self.scale[c] + self.bias[c]))
+    }
+
+    /// The same loop with the three channels of a pixel in one SSE2 register: each of the four
+    /// neighbours is one 8-byte load widened to `f32 × 4` (R, G, B, next byte), weighted and
+    /// summed in the portable loop's order, so the results are **bit-identical** to it
+    /// (`tests/remap.rs` checks). Two prefetches per pixel fetch the source lines
+    /// [`PREFETCH_TAPS`] pixels ahead: the 2.6 MB of a 1920×1440 frame that one pass touches
+    /// come from memory, and without them the loop waits on it for about a third of its time.
+    /// Measured by `gravcal bench` (README).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "sse2")]
+    fn apply_sse2(&self, frame: &[u8], row: usize, out: &mut [f32]) {
+        use std::arch::x86_64::{
+            __m128, _MM_HINT_T0, _mm_add_ps, _mm_cvtepi32_ps, _mm_cvtsi64_si128, _mm_cvtss_f32,
+            _mm_mul_ps, _mm_prefetch, _mm_setr_ps, _mm_setzero_si128, _mm_shuffle_ps,
+            _mm_srli_si128, _mm_unpacklo_epi8, _mm_unpacklo_epi16,
+        };
+        let plane = self.taps.len();
+        let (r_out, rest) = out.split_at_mut(plane);
+        let (g_out, b_out) = rest.split_at_mut(plane);
+        let [sr, sg, sb] = self.scale;
+        let [br, bg, bb] = self.bias;
+        let scale = _mm_setr_ps(sr, sg, sb, 0.0);
+        let bias = _mm_setr_ps(br, bg, bb, 0.0);
+        let zero = _mm_setzero_si128();
+        // 8 bytes at `s`: pixels k and k + 1 as f32 × 4 each (R, G, B and one byte beyond).
+        let load = |s: &[u8]| -> (__m128, __m128) {
+            let bytes: [u8; 8] = s[..8].try_into().expect("8 bytes");
+            let u16s = _mm_unpacklo_epi8(_mm_cvtsi64_si128(i64::from_le_bytes(bytes)), zero);
+            let first = _mm_cvtepi32_ps(_mm_unpacklo_epi16(u16s, zero));
+            let second = _mm_cvtepi32_ps(_mm_unpacklo_epi16(_mm_srli_si128::<6>(u16s), zero));
+            (first, second)
+        };
+        let outs = r_out.iter_mut().zip(g_out.iter_mut()).zip(b_out.iter_mut());
+        for (i, (tap, ((r, g), b))) in self.taps.iter().zip(outs).enumerate() {
+            if let Some(ahead) = self.taps.get(i + PREFETCH_TAPS) {
+                let o = ahead.offset as usize;
+                if let (Some(t), Some(u)) = (frame.get(o..), frame.get(o + row..)) {
+                    _mm_prefetch::<_MM_HINT_T0>(t.as_ptr().cast());
+                    _mm_prefetch::<_MM_HINT_T0>(u.as_ptr().cast());
+                }
+            }
             let o = tap.offset as usize;
-            // The table only holds offsets with a full 2×2 neighbourhood inside the frame.
-            let (Some(top), Some(bot)) = (frame.get(o..o + 6), frame.get(o + row..o + row + 6))
+            let (Some(top), Some(bot)) = (frame.get(o..o + 8), frame.get(o + row..o + row + 8))
             else {
+                // The last pixels of the frame have no 2 bytes beyond them.
+                if let Some([vr, vg, vb]) = self.pixel(tap, frame, row) {
+                    (*r, *g, *b) = (vr, vg, vb);
+                }
                 continue;
             };
-            let [w0, w1, w2, w3] = tap.w;
-            let px = |c: usize| {
-                w0 * f32::from(top[c])
-                    + w1 * f32::from(top[c + 3])
-                    + w2 * f32::from(bot[c])
-                    + w3 * f32::from(bot[c + 3])
-            };
-            // Plain multiply-add: `mul_add` is a slow libm call without the FMA feature.
-            *r = px(0) * sr + br;
-            *g = px(1) * sg + bg;
-            *b = px(2) * sb + bb;
+            let ((t0, t1), (b0, b1)) = (load(top), load(bot));
+            let w = _mm_setr_ps(tap.w[0], tap.w[1], tap.w[2], tap.w[3]);
+            let acc = _mm_add_ps(
+                _mm_add_ps(
+                    _mm_add_ps(
+                        _mm_mul_ps(_mm_shuffle_ps::<0x00>(w, w), t0),
+                        _mm_mul_ps(_mm_shuffle_ps::<0x55>(w, w), t1),
+                    ),
+                    _mm_mul_ps(_mm_shuffle_ps::<0xAA>(w, w), b0),
+                ),
+                _mm_mul_ps(_mm_shuffle_ps::<0xFF>(w, w), b1),
+            );
+            let v = _mm_add_ps(_mm_mul_ps(acc, scale), bias);
+            *r = _mm_cvtss_f32(v);
+            *g = _mm_cvtss_f32(_mm_shuffle_ps::<0x55>(v, v));
+            *b = _mm_cvtss_f32(_mm_shuffle_ps::<0xAA>(v, v));
         }
-        Ok(())
     }
 
     /// [`RemapTable::apply`] into a new vector.
