@@ -181,6 +181,8 @@ fn main() -> ! {
     let mut frame = 0usize;
     let mut prev_t: Option<f64> = None;
     let (mut mahony_instr, mut mahony_calls) = (0.0f32, 0u32);
+    // The same, split by whether the initialisation ramp was running before the update.
+    let (mut ramp_instr, mut ramp_calls, mut ramping) = (0.0f32, 0u32, true);
     let (mut heads_instr_max, mut heads_f32_instr_max) = (0.0f32, 0.0f32);
     let (mut mahony_max_deg, mut mahony_bitexact) = (0.0f32, 0u32);
     let (mut f32_max_diff, mut f32_bitexact) = (0.0f32, 0u32);
@@ -205,7 +207,12 @@ fn main() -> ! {
             counter.instructions(|| mahony_float.update(&s.gyro_rad_s, &s.accel_m_s2, dt));
         mahony_instr += n;
         mahony_calls += 1;
+        if ramping {
+            ramp_instr += n;
+            ramp_calls += 1;
+        }
         let out_float = r_float.unwrap_or_else(|e| fail(format_args!("mahony: {e}")));
+        ramping = out_float.flags.initialising;
         let out_bus = mahony_bus
             .update(&reading.gyro_rad_s.into(), &reading.accel_m_s2.into(), dt)
             .unwrap_or_else(|e| fail(format_args!("mahony (bus): {e}")));
@@ -365,7 +372,9 @@ fn main() -> ! {
     ));
     let per_update = mahony_instr / mahony_calls as f32;
     out::line(format_args!(
-        "measure instructions: Mahony update {per_update:.1} (mean of {mahony_calls}), int8 heads inference {heads_instr_max:.0} ({:.2}/MAC), f32 heads inference (small) {heads_f32_instr_max:.0}",
+        "measure instructions: Mahony update {per_update:.1} (mean of {mahony_calls}; {:.1} in the {ramp_calls} updates of the initialisation ramp, {:.1} after it), int8 heads inference {heads_instr_max:.0} ({:.2}/MAC), f32 heads inference (small) {heads_f32_instr_max:.0}",
+        ramp_instr / ramp_calls.max(1) as f32,
+        (mahony_instr - ramp_instr) / (mahony_calls - ramp_calls).max(1) as f32,
         heads_instr_max / dq.macs() as f32
     ));
     out::line(format_args!(
