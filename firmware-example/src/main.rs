@@ -17,6 +17,9 @@
 //! - the whole chain on the driver's quantized readings vs the host's float chain: within
 //!   [`LIVE_TOL_DEG`] (the MPU-6050's LSB quantization is the only difference).
 //!
+//! Per camera frame the live chain's corrected attitude, τ and gravity also leave as MAVLink v2
+//! messages on USART2 ([`telemetry`]; `telemetry-check/` decodes them on the host).
+//!
 //! Exits through semihosting: 0 when every check passed, 1 with a message otherwise, and the
 //! panic handler exits 1 too (no hang).
 #![no_std]
