@@ -41,8 +41,9 @@ pub const BAUD: u32 = 115_200;
 /// APB1 clock of a 168 MHz STM32F405 (AHB / 4).
 const APB1_HZ: u32 = 42_000_000;
 
-/// USART2 on PA2 (TX), transmit only, 8N1 at [`BAUD`]: RM0090, USART chapter. On silicon this is the
-/// whole set-up after the clock tree; QEMU models the USART and ignores RCC and GPIO writes.
+/// USART2 on PA2 (TX), transmit only, 8N1 at [`BAUD`] (RM0090, USART chapter). On silicon
+/// this is the whole set-up after the clock tree; QEMU models the USART and ignores RCC and
+/// GPIO writes.
 pub struct Usart2 {
     usart: USART2,
 }
