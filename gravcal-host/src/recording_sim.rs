@@ -22,7 +22,9 @@
 //! Frames of the files: the pose is the VIO pose (truth + VIO noise), the labels come from it;
 //! the images are rendered at the true orientation; the IMU → camera mount carries a per-session
 //! perturbation that only the IMU knows (Procrustes recovers it). EuRoC's `T_BS` is the nominal
-//! mount and the ground-truth body pose is `R_wc,vio · T_BSᵀ`, so the labels equal the Stray ones.
+//! mount of the platform (the phone's rear camera, or the vehicles' forward camera:
+//! [`crate::session_sim::nominal_r_body_cam_for`]) and the ground-truth body pose is
+//! `R_wc,vio · T_BSᵀ`, so the labels equal the Stray ones.
 use std::path::{Path, PathBuf};
 
 use gravcal_nostd::nalgebra::{Matrix3, UnitQuaternion, Vector3};
@@ -34,7 +36,9 @@ use crate::recording::euroc::{self, CameraYaml, PoseSample};
 use crate::recording::stray::{self, FrameOut};
 use crate::recording::{Format, PoseFrame};
 use crate::render::{RayTable, RenderSettings, render, write_jpeg};
-use crate::session_sim::{SessionConfig, SimulatedSession, nominal_r_body_cam, simulate_session};
+use crate::session_sim::{
+    SessionConfig, SimulatedSession, nominal_r_body_cam_for, simulate_session,
+};
 
 /// Random stream of the per-session choices made here (camera, yaw, exposure).
 const STREAM_RECORDING: u64 = 0x7265_6364;
@@ -46,9 +50,11 @@ pub enum MotionPreset {
     Handheld,
     /// Walking while looking at the phone, same logging errors.
     Walking,
-    /// Multirotor cruise (flight-controller IMU, 5-20 ms camera ↔ IMU offset).
+    /// Multirotor cruise (flight-controller IMU, 5-20 ms camera ↔ IMU offset, forward-looking
+    /// camera as on EuRoC's MAV).
     Mav,
-    /// FPV racing (flight-controller IMU, 5-20 ms camera ↔ IMU offset).
+    /// FPV racing (flight-controller IMU, 5-20 ms camera ↔ IMU offset, forward camera tilted
+    /// up by [`crate::session_sim::FPV_CAMERA_UPTILT_DEG`]).
     Fpv,
     /// The paper-calibrated phone sessions ([`SessionConfig::paper_mixed`], default).
     Mixed,
@@ -398,7 +404,8 @@ pub fn simulate_recording(
                 .map_err(io(root))?;
         }
         Format::Euroc => {
-            let nominal = nominal_r_body_cam();
+            // The calibration a user would have: the nominal mount of the platform.
+            let nominal = nominal_r_body_cam_for(session.config.profile);
             let times: Vec<f64> = picks.iter().map(|&k| session.frames[k].t_s).collect();
             // Ground truth at every camera frame of the session (as a mocap system would give
             // at its own rate), so interpolation at the image times is exact.

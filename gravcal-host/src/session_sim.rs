@@ -17,8 +17,10 @@
 //!   screen.
 //! - Camera: the rear camera, CV frame (X right, Y down, Z forward). It looks along −Z of the
 //!   phone and its image Y runs along −Y, so its axes are the phone's `(x, −y, −z)`:
-//!   [`nominal_r_body_cam`]. The true mount is that rotation times a small per-session
-//!   perturbation (IMU chip vs. camera module tolerance), which Procrustes must recover.
+//!   [`nominal_r_body_cam`]. The vehicle profiles (FLU body) carry a forward-looking camera
+//!   instead, tilted up on the FPV racer ([`nominal_r_body_cam_for`]). The true mount is the
+//!   nominal rotation times a small per-session perturbation (IMU chip vs. camera module
+//!   tolerance), which Procrustes must recover.
 //! - With this mount a phone held upright in portrait has label tilt 0°, landscape or flat
 //!   90°, upside-down portrait 180°.
 //!
@@ -439,6 +441,26 @@ pub fn nominal_r_body_cam() -> UnitQuaternion<f64> {
     UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m))
 }
 
+/// How far an FPV racer's camera is tilted up from the frame's forward axis, degrees (racing
+/// set-ups use 20-40° so that the view is level in fast forward flight).
+pub const FPV_CAMERA_UPTILT_DEG: f64 = 25.0;
+
+/// The nominal camera mount of `profile`'s body: the phone's rear camera for the phone
+/// profiles ([`nominal_r_body_cam`]); for the vehicles (FLU body: X forward, Y left, Z up) a
+/// forward-looking camera, as on a EuRoC-style MAV (CV axes: X right = −Y, Y down = −Z,
+/// Z forward = +X of the body), tilted up by [`FPV_CAMERA_UPTILT_DEG`] on the FPV racer.
+pub fn nominal_r_body_cam_for(profile: Profile) -> UnitQuaternion<f64> {
+    let uptilt = match profile {
+        Profile::MavHover | Profile::MavCruise => 0.0,
+        Profile::Fpv => FPV_CAMERA_UPTILT_DEG.to_radians(),
+        _ => return nominal_r_body_cam(),
+    };
+    let (s, c) = uptilt.sin_cos();
+    // Columns: the camera's X, Y, Z axes in the body frame.
+    let m = Matrix3::new(0.0, s, c, -1.0, 0.0, 0.0, 0.0, -c, s);
+    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m))
+}
+
 fn rot_z(a: f64) -> UnitQuaternion<f64> {
     UnitQuaternion::from_axis_angle(&Vector3::z_axis(), a)
 }
@@ -842,7 +864,7 @@ pub fn simulate_session(config: &SessionConfig) -> SimulatedSession {
     let angle = rng.range(lo, hi.max(lo)).to_radians();
     let axis = rng.unit_vector();
     let perturb = UnitQuaternion::from_scaled_axis(axis * angle);
-    let r_body_cam = perturb * nominal_r_body_cam();
+    let r_body_cam = perturb * nominal_r_body_cam_for(config.profile);
 
     // Clock offset.
     let (lo, hi) = config.clock_offset_s;
@@ -958,6 +980,31 @@ mod tests {
         let q = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2);
         let g = gravity_label(&(q * nominal_r_body_cam()));
         assert!((g - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-12, "{g}");
+    }
+
+    #[test]
+    fn vehicle_cameras_look_forward() {
+        // A level vehicle (FLU body = world): the MAV's camera sees an upright, level world;
+        // the FPV racer's camera, tilted up, sees gravity tilted by the same angle.
+        let level = UnitQuaternion::identity();
+        for p in [Profile::MavHover, Profile::MavCruise] {
+            let g = gravity_label(&(level * nominal_r_body_cam_for(p)));
+            assert!(
+                (g - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-12,
+                "{p:?}: {g}"
+            );
+        }
+        let g = gravity_label(&(level * nominal_r_body_cam_for(Profile::Fpv)));
+        let tilt = g.angle(&Vector3::new(0.0, 0.0, -1.0)).to_degrees();
+        assert!((tilt - FPV_CAMERA_UPTILT_DEG).abs() < 1e-9, "{tilt}");
+        // Tilted up, not down: gravity has a component against the camera's forward axis
+        // (output Y). Every mount is a proper rotation.
+        assert!(g.y < 0.0, "{g}");
+        for p in [Profile::Fpv, Profile::MavCruise, Profile::Handheld] {
+            let m = nominal_r_body_cam_for(p).to_rotation_matrix().into_inner();
+            assert!((m.determinant() - 1.0).abs() < 1e-12);
+        }
+        assert_eq!(nominal_r_body_cam_for(Profile::Mixed), nominal_r_body_cam());
     }
 
     #[test]

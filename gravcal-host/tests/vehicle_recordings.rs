@@ -1,0 +1,86 @@
+//! Simulated drone recordings (`gravcal simulate --motion mav|fpv`) look the way a drone's
+//! camera does: forward (tilted up on the FPV racer), not down at the floor as a phone's rear
+//! camera would on a level vehicle; and the prior pipeline reads them back from the EuRoC
+//! layout. No downloaded assets needed.
+use std::path::Path;
+
+use gravcal_host::labels::{gravity_label, tilt_deg};
+use gravcal_host::panorama::Panorama;
+use gravcal_host::recording::{Format, euroc};
+use gravcal_host::recording_sim::{MotionPreset, RecordingSpec, simulate_recording};
+use gravcal_host::sequence_prior::sequence_prior;
+use gravcal_host::session_sim::FPV_CAMERA_UPTILT_DEG;
+use gravcal_nostd::mahony::MahonySettings;
+
+/// A 512×256 panorama with structure in every direction.
+fn panorama(dir: &Path) -> Panorama {
+    let path = dir.join("scene.png");
+    image::RgbImage::from_fn(512, 256, |x, y| {
+        if (x / 16 + y / 16) % 3 == 0 {
+            image::Rgb([200, (x % 256) as u8, 40])
+        } else if y < 128 {
+            image::Rgb([120, 160, 230])
+        } else {
+            image::Rgb([90, (y % 200) as u8, 50])
+        }
+    })
+    .save(&path)
+    .unwrap();
+    Panorama::load(&path).unwrap()
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+#[test]
+fn drone_cameras_look_forward_and_their_priors_work() {
+    let tmp = tempfile::tempdir().unwrap();
+    let pano = panorama(tmp.path());
+    for (preset, seed) in [(MotionPreset::Mav, 11), (MotionPreset::Fpv, 12)] {
+        let root = tmp.path().join(format!("{preset:?}"));
+        let spec = RecordingSpec {
+            preset,
+            format: Format::Euroc,
+            width: 96,
+            height: 72,
+            frames: 30,
+            duration_s: Some(30.0),
+            supersample: 1,
+            ..RecordingSpec::default()
+        };
+        simulate_recording(&pano, &root, seed, &spec).unwrap();
+        let rec = euroc::read(&root).unwrap();
+        let tilts: Vec<f64> = rec
+            .frames
+            .iter()
+            .map(|f| tilt_deg(&gravity_label(&f.r_world_cam)))
+            .collect();
+        let med = median(tilts.clone());
+        println!("{preset:?}: label tilt median {med:.1}°");
+        match preset {
+            // Cruise banks and pitches by tens of degrees at most: the view stays near level.
+            MotionPreset::Mav => assert!(med < 30.0, "MAV median tilt {med}°"),
+            // The racer's up-tilted camera sees the world tilted by about that much in level
+            // flight, more in its rolls and flips.
+            _ => assert!(
+                med > FPV_CAMERA_UPTILT_DEG - 15.0 && med < 90.0,
+                "FPV median tilt {med}°"
+            ),
+        }
+        let sp = sequence_prior(&rec, MahonySettings::default()).unwrap();
+        assert_eq!(sp.frames.len(), rec.frames.len());
+        let err = median(sp.frames.iter().map(|f| f.prior_err_deg).collect());
+        println!("{preset:?}: prior error median {err:.2}°");
+        // The Mahony prior's own error on these profiles (`gravcal demo-imu`: median 5.4° in
+        // cruise, 30° in FPV racing, whose sustained accelerations pull the accelerometer off
+        // gravity), carried into the camera frame by the fitted mount.
+        let bound = if preset == MotionPreset::Mav {
+            10.0
+        } else {
+            45.0
+        };
+        assert!(err < bound, "{preset:?}: prior error median {err}°");
+    }
+}
