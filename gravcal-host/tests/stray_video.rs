@@ -3,9 +3,8 @@
 //!
 //! Needs the `ffmpeg` program (Debian's `ffmpeg`; `scripts/test` installs it). Without it the
 //! test skips with a message, unless `GRAVCAL_REQUIRE_FFMPEG=1`, where it fails.
-use std::path::Path;
+mod common;
 
-use gravcal_host::panorama::Panorama;
 use gravcal_host::recording::stray::{self, StrayOptions};
 use gravcal_host::recording::video;
 use gravcal_host::recording::{PoseFrame, RecordingError};
@@ -25,23 +24,6 @@ fn ffmpeg_or_skip() -> bool {
     false
 }
 
-/// A 512×256 panorama with structure in every direction.
-fn panorama(dir: &Path) -> Panorama {
-    let path = dir.join("scene.png");
-    image::RgbImage::from_fn(512, 256, |x, y| {
-        if (x / 16 + y / 16) % 3 == 0 {
-            image::Rgb([200, (x % 256) as u8, 40])
-        } else if y < 128 {
-            image::Rgb([120, 160, 230])
-        } else {
-            image::Rgb([90, (y % 200) as u8, 50])
-        }
-    })
-    .save(&path)
-    .unwrap();
-    Panorama::load(&path).unwrap()
-}
-
 fn mean_abs_diff(a: &image::RgbImage, b: &image::RgbImage) -> f64 {
     let sum: u64 = a
         .as_raw()
@@ -58,7 +40,7 @@ fn rgb_mp4_round_trips_through_simulator_and_reader() {
         return;
     }
     let tmp = tempfile::tempdir().unwrap();
-    let pano = panorama(tmp.path());
+    let pano = common::structured_panorama(tmp.path());
     let spec = RecordingSpec {
         preset: MotionPreset::Handheld,
         width: 160,

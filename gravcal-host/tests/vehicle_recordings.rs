@@ -2,32 +2,14 @@
 //! camera does: forward (tilted up on the FPV racer), not down at the floor as a phone's rear
 //! camera would on a level vehicle; and the prior pipeline reads them back from the EuRoC
 //! layout. No downloaded assets needed.
-use std::path::Path;
+mod common;
 
 use gravcal_host::labels::{gravity_label, tilt_deg};
-use gravcal_host::panorama::Panorama;
 use gravcal_host::recording::{Format, euroc};
 use gravcal_host::recording_sim::{MotionPreset, RecordingSpec, simulate_recording};
 use gravcal_host::sequence_prior::sequence_prior;
 use gravcal_host::session_sim::FPV_CAMERA_UPTILT_DEG;
 use gravcal_nostd::mahony::MahonySettings;
-
-/// A 512×256 panorama with structure in every direction.
-fn panorama(dir: &Path) -> Panorama {
-    let path = dir.join("scene.png");
-    image::RgbImage::from_fn(512, 256, |x, y| {
-        if (x / 16 + y / 16) % 3 == 0 {
-            image::Rgb([200, (x % 256) as u8, 40])
-        } else if y < 128 {
-            image::Rgb([120, 160, 230])
-        } else {
-            image::Rgb([90, (y % 200) as u8, 50])
-        }
-    })
-    .save(&path)
-    .unwrap();
-    Panorama::load(&path).unwrap()
-}
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -37,7 +19,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 #[test]
 fn drone_cameras_look_forward_and_their_priors_work() {
     let tmp = tempfile::tempdir().unwrap();
-    let pano = panorama(tmp.path());
+    let pano = common::structured_panorama(tmp.path());
     for (preset, seed) in [(MotionPreset::Mav, 11), (MotionPreset::Fpv, 12)] {
         let root = tmp.path().join(format!("{preset:?}"));
         let spec = RecordingSpec {
