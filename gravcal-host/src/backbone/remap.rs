@@ -378,7 +378,7 @@ impl RemapTable {
     /// (`tests/remap.rs` checks). Two prefetches per pixel fetch the source lines
     /// [`PREFETCH_TAPS`] pixels ahead: the 2.6 MB of a 1920×1440 frame that one pass touches
     /// come from memory, and without them the loop waits on it for about a third of its time.
-    /// Measured by `gravcal bench` (README).
+    /// Measured with `gravcal bench` (gravcal-host/BACKBONE.md).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "sse2")]
     fn apply_sse2(&self, frame: &[u8], row: usize, out: &mut [f32]) {
