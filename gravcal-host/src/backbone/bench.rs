@@ -178,7 +178,10 @@ impl BenchReport {
                 st.min, st.median, st.max
             ));
         };
-        line("remap 1920x1440 -> 224x224", &self.remap_ms);
+        line(
+            &format!("remap 1920x1440 -> 224x224 ({})", super::remap::KERNEL),
+            &self.remap_ms,
+        );
         for (k, v) in &self.backbone_ms {
             line(&format!("backbone {k}"), v);
         }
@@ -271,6 +274,27 @@ mod tests {
     fn stats_are_min_median_max() {
         let s = Stats::of(&mut [3.0, 1.0, 2.0, 10.0]);
         assert_eq!((s.min, s.median, s.max), (1.0, 2.5, 10.0));
+    }
+
+    #[test]
+    fn table_names_the_remap_kernel_and_every_backbone_setting() {
+        let st = Stats::of(&mut [1.0, 2.0, 3.0]);
+        let report = BenchReport {
+            remap_ms: st,
+            backbone_ms: BTreeMap::from([("batch1_threads1".to_string(), st)]),
+        };
+        let t = report.table();
+        let kernel = if cfg!(target_arch = "x86_64") {
+            "sse2"
+        } else {
+            "portable"
+        };
+        assert!(
+            t.contains(&format!("remap 1920x1440 -> 224x224 ({kernel})")),
+            "{t}"
+        );
+        assert!(t.contains("backbone batch1_threads1"), "{t}");
+        assert_eq!(t.lines().count(), 3, "{t}");
     }
 
     #[test]

@@ -159,6 +159,14 @@ impl TargetPinhole {
     }
 }
 
+/// Which loop [`RemapTable::apply`] runs on this build: `"sse2"` on x86-64, else `"portable"`
+/// (`gravcal bench` prints it beside the remap time).
+pub const KERNEL: &str = if cfg!(target_arch = "x86_64") {
+    "sse2"
+} else {
+    "portable"
+};
+
 /// How many output pixels ahead the SSE2 kernel prefetches the source: about 13 cache lines
 /// of a 1920-pixel row at the usual 8.6-pixel step (16 to 64 measured alike; 8 and 448 slower).
 #[cfg(target_arch = "x86_64")]
