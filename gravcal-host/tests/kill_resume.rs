@@ -50,18 +50,8 @@ fn killed_dataset_build_resumes_to_the_uninterrupted_result() {
         return;
     };
     let tmp = tempfile::tempdir().unwrap();
+    common::structured_panorama(tmp.path());
     let pano = tmp.path().join("scene.png");
-    image::RgbImage::from_fn(512, 256, |x, y| {
-        if (x / 12 + y / 20) % 4 == 0 {
-            image::Rgb([210, (x % 256) as u8, 30])
-        } else if y < 128 {
-            image::Rgb([110, 150, 235])
-        } else {
-            image::Rgb([80, (y % 180) as u8 + 40, 60])
-        }
-    })
-    .save(&pano)
-    .unwrap();
     let recs = tmp.path().join("recs");
     let spec = RecordingSpec {
         preset: MotionPreset::Handheld,
