@@ -127,8 +127,12 @@ pub enum BackboneCommand {
         #[command(flatten)]
         backbone: BackboneArg,
     },
-    /// Print the path of the cached ONNX backbone (fetching it if needed).
-    OnnxPath,
+    /// Print the path of the cached ONNX backbone (fetching it if needed); with `--model`, the
+    /// backbone that model runs behind (its fine-tuned tail written in, if it has one).
+    OnnxPath {
+        #[arg(long)]
+        model: Option<PathBuf>,
+    },
     /// Write the Lite0 ONNX graph (and its manifest) with non-default options: extra block
     /// outputs, another padding or normalization (for probes and the trainer).
     Export {
@@ -185,6 +189,20 @@ pub fn resolve_backbone(arg: &BackboneArg) -> Result<PathBuf, CliError> {
     match &arg.backbone {
         Some(p) => Ok(p.clone()),
         None => Ok(Assets::from_env()?.ensure_backbone(&mut progress)?),
+    }
+}
+
+/// The backbone of a model: `--backbone`, or the model's own (the pinned Lite0, or the pinned
+/// Lite0 with the model's fine-tuned tail; fetched or written on first use).
+pub fn resolve_model_backbone(
+    arg: &BackboneArg,
+    model: &crate::model::Model,
+) -> Result<PathBuf, CliError> {
+    match &arg.backbone {
+        Some(p) => Ok(p.clone()),
+        None => model
+            .ensure_backbone(&Assets::from_env()?, &mut progress)
+            .map_err(|e| CliError::Args(e.to_string())),
     }
 }
 
@@ -367,8 +385,17 @@ pub fn backbone(cmd: BackboneCommand) -> Result<(), CliError> {
             println!("{}", out.display());
             Ok(())
         }
-        BackboneCommand::OnnxPath => {
-            let p = Assets::from_env()?.ensure_backbone(&mut progress)?;
+        BackboneCommand::OnnxPath { model } => {
+            let assets = Assets::from_env()?;
+            let p = match model {
+                Some(dir) => {
+                    let m = crate::model::Model::load(&dir)
+                        .map_err(|e| CliError::Args(e.to_string()))?;
+                    m.ensure_backbone(&assets, &mut progress)
+                        .map_err(|e| CliError::Args(e.to_string()))?
+                }
+                None => assets.ensure_backbone(&mut progress)?,
+            };
             println!("{}", p.display());
             Ok(())
         }

@@ -49,6 +49,16 @@ pub enum EvalError {
     /// The split has no frames.
     #[error("{0}: the {1} split has no frames")]
     EmptySplit(String, &'static str),
+    /// The dataset's features come from another backbone than the model was trained behind.
+    #[error(
+        "{dataset}: features from backbone sha256 {found}, but the model expects {expected}; \
+         build the dataset with `--backbone $(gravcal backbone onnx-path --model MODEL_DIR)`"
+    )]
+    BackboneMismatch {
+        dataset: String,
+        found: String,
+        expected: String,
+    },
 }
 
 /// The VP estimator's gravity for one frame, `None` when it gives no answer (no image, no
@@ -85,6 +95,17 @@ pub fn evaluate(
     with_vp: bool,
 ) -> Result<(Vec<FramePrediction>, Latency), EvalError> {
     let data = Dataset::open(dataset, Some(&[split]))?;
+    // Only a model on a fine-tuned tail is checked: its heads are meaningless on other
+    // features, while heads on the pinned Lite0 may be tried on any compatible backbone.
+    if let (Ok(Some(_)), Some(expected)) = (model.backbone_tail(), model.backbone_sha256())
+        && !data.meta.backbone_sha256.eq_ignore_ascii_case(expected)
+    {
+        return Err(EvalError::BackboneMismatch {
+            dataset: dataset.display().to_string(),
+            found: data.meta.backbone_sha256.clone(),
+            expected: expected.to_string(),
+        });
+    }
     if data.rows.is_empty() {
         return Err(EvalError::EmptySplit(
             dataset.display().to_string(),

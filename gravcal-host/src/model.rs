@@ -49,6 +49,9 @@ pub enum ModelError {
     /// The heads refused the inputs.
     #[error("heads: {0}")]
     Heads(#[from] FusionError),
+    /// The model's backbone could not be fetched or written.
+    #[error("backbone: {0}")]
+    Backbone(Box<crate::backbone::assets::AssetError>),
     /// The prior is not a usable direction.
     #[error("the prior {0:?} is not a finite, non-zero vector")]
     Prior([f64; 3]),
@@ -131,6 +134,43 @@ impl Model {
             .pointer("/backbone/sha256")
             .or_else(|| self.manifest.get("backbone_sha256"))
             .and_then(|v| v.as_str())
+    }
+
+    /// The fine-tuned backbone tail the model was trained with (`manifest.backbone.tail`, a
+    /// file in the folder) and the sha256 of the full graph it makes, or `None` for a model on
+    /// the pinned backbone as it is. See [`crate::backbone::finetuned_tail`].
+    pub fn backbone_tail(&self) -> Result<Option<(PathBuf, String)>, ModelError> {
+        let Some(name) = self.manifest.pointer("/backbone/tail") else {
+            return Ok(None);
+        };
+        let bad = |message: &str| ModelError::Invalid {
+            path: self.dir.join(MANIFEST),
+            message: message.into(),
+        };
+        let name = name
+            .as_str()
+            .filter(|n| !n.is_empty() && Path::new(n).file_name() == Some(std::ffi::OsStr::new(n)))
+            .ok_or_else(|| bad("backbone.tail must be a file name inside the model folder"))?;
+        let sha = self
+            .backbone_sha256()
+            .filter(|s| s.len() == 64 && s.bytes().all(|b| b.is_ascii_hexdigit()))
+            .ok_or_else(|| bad("backbone.tail needs backbone.sha256 (64 hex digits)"))?;
+        Ok(Some((self.dir.join(name), sha.to_ascii_lowercase())))
+    }
+
+    /// The backbone file this model runs behind: the pinned Lite0 (fetched on first use) or,
+    /// for a model with a fine-tuned tail, that graph (written into the cache on first use and
+    /// checked against the manifest's sha256).
+    pub fn ensure_backbone(
+        &self,
+        assets: &crate::backbone::assets::Assets,
+        progress: &mut dyn FnMut(&str),
+    ) -> Result<PathBuf, ModelError> {
+        let path = match self.backbone_tail()? {
+            Some((tail, sha)) => assets.ensure_finetuned_backbone(&tail, &sha, progress),
+            None => assets.ensure_backbone(progress),
+        };
+        path.map_err(|e| ModelError::Backbone(Box::new(e)))
     }
 
     /// The blob of a precision.

@@ -89,6 +89,20 @@ impl Frames {
         Ok(f)
     }
 
+    /// The labels without the features (`c = 0`).
+    pub fn clone_labels(&self) -> Frames {
+        Frames {
+            c: 0,
+            features: Vec::new(),
+            prior: self.prior.clone(),
+            gt: self.gt.clone(),
+            tau_star: self.tau_star.clone(),
+            prior_err_deg: self.prior_err_deg.clone(),
+            nongravity: self.nongravity.clone(),
+            session: self.session.clone(),
+        }
+    }
+
     /// Features of frame `i`.
     pub fn feature(&self, i: usize) -> &[f32] {
         &self.features[i * self.c..(i + 1) * self.c]

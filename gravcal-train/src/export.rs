@@ -21,6 +21,9 @@ use crate::gate_calibration::{CalibrationFit, GateCalibration};
 use crate::metrics::{BinRow, Scores, VariantStats};
 use crate::train::{DataSummary, EpochLog, TrainConfig, TrainOutcome};
 use gravcal_host::atomic::write_atomic;
+use gravcal_host::backbone::assets::sha256_bytes;
+use gravcal_host::backbone::finetuned_tail::TAIL_FILE;
+use gravcal_host::backbone::onnx_writer::FEATURES_NAME;
 use gravcal_host::dataset::DatasetMeta;
 use gravcal_host::heads_blob::{HeadsWeights, SplitMix64};
 use gravcal_nostd::blob::{Dims, HeadsBlob, LAYERS, LayerId, Precision};
@@ -122,6 +125,14 @@ pub struct BackboneInfo {
     pub feature_dim: usize,
     /// Input normalization before the backbone.
     pub input_normalization: String,
+    /// File of the fine-tuned backbone tail in the model folder (`backbone_tail.safetensors`),
+    /// when the model fine-tuned the last blocks; `sha256` is then that of the whole graph
+    /// (pinned checkpoint + tail) and `id` `efficientnet-lite0-finetuned`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tail: Option<String>,
+    /// For a fine-tuned tail: the backbone (id, sha256) whose block activation it trained on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub finetuned_from: Option<(String, String)>,
 }
 
 impl BackboneInfo {
@@ -133,6 +144,8 @@ impl BackboneInfo {
             feature_output: meta.feature_output.clone(),
             feature_dim: meta.feature_len(),
             input_normalization: meta.input_normalization.clone(),
+            tail: None,
+            finetuned_from: None,
         }
     }
 }
@@ -470,6 +483,24 @@ fn write_model_files(
             &calibration_samples(raw_val, usize::MAX, 1),
         )?)
     };
+    let mut backbone = BackboneInfo::of(meta);
+    if let Some(t) = &outcome.tail {
+        let tail_bytes = t
+            .tail
+            .to_safetensors()
+            .map_err(|e| TrainError::Config(e.to_string()))?;
+        let onnx = crate::backbone_tail::finetuned_onnx_bytes(&t.tail)?;
+        write_bytes(&dir.join(TAIL_FILE), &tail_bytes)?;
+        backbone = BackboneInfo {
+            id: gravcal_host::backbone::manifest::Manifest::lite0_finetuned().name,
+            sha256: sha256_bytes(&onnx),
+            feature_output: FEATURES_NAME.into(),
+            feature_dim: w.dims.features,
+            input_normalization: meta.input_normalization.clone(),
+            tail: Some(TAIL_FILE.into()),
+            finetuned_from: Some((meta.backbone_id.clone(), meta.backbone_sha256.clone())),
+        };
+    }
     write_bytes(&dir.join("weights.safetensors"), &safetensors_bytes(&w)?)?;
     write_bytes(&dir.join("heads_f32.gchd"), &fb)?;
     write_bytes(&dir.join("heads_int8.gchd"), &qb)?;
@@ -486,7 +517,7 @@ fn write_model_files(
     let manifest = Manifest {
         gravcal_train_version: env!("CARGO_PKG_VERSION").to_string(),
         command_line: command_line.to_string(),
-        backbone: BackboneInfo::of(meta),
+        backbone,
         dims: w.dims.into(),
         quantization: QuantInfo {
             scheme: QUANTIZATION.to_string(),

@@ -3,6 +3,7 @@
 //!
 //! | module | what |
 //! |---|---|
+//! | [`backbone_tail`] | the fine-tuned last MBConv blocks + head conv |
 //! | [`prior_mlp`] | PriorMLP and FiLM |
 //! | [`correction_head`] | residual rotation `δx, δy` and the gate τ |
 //! | [`image_head`] | image-only gravity |
@@ -20,6 +21,7 @@
 //! | [`synthetic`] | seeded synthetic datasets (tests, benchmark) |
 //! | [`error`] | typed errors |
 
+pub mod backbone_tail;
 pub mod correction_head;
 pub mod data;
 pub mod dense;

@@ -26,7 +26,9 @@ struct Cli {
     /// Peak learning rate of the heads (cosine-annealed to 0).
     #[arg(long, default_value_t = 5e-5)]
     lr_heads: f64,
-    /// Learning rate of unfrozen backbone blocks (recorded; only heads train today).
+    /// Peak learning rate of the backbone tail, cosine-annealed to 0 (datasets of block
+    /// activations, `gravcal dataset build --features-at N`: blocks N+1.. and the head
+    /// convolution are fine-tuned).
     #[arg(long, default_value_t = 2e-6)]
     lr_backbone: f64,
     /// Seed of initialisation and shuffling.
@@ -83,6 +85,7 @@ fn main() -> ExitCode {
             standardize: !cli.no_standardize,
             calibrate_gate: !cli.no_gate_calibration,
             progress: true,
+            tail: None,
         },
         calibration_frames: cli.calibration_frames.unwrap_or(DEFAULT_CALIBRATION_FRAMES),
         command_line: std::env::args().collect::<Vec<_>>().join(" "),

@@ -1,9 +1,11 @@
 //! One whole `gravcal-train` run: open the dataset, optionally load `--init`, train, export.
 
+use crate::backbone_tail::pinned_lite0;
 use crate::data::Frames;
 use crate::error::TrainError;
 use crate::export::{Manifest, load_model_dir, write_model_dir};
 use crate::train::{TrainConfig, train};
+use gravcal_host::backbone::finetuned_tail::BackboneTail;
 use gravcal_host::dataset::{Dataset, Split};
 use std::io::Write;
 use std::path::PathBuf;
@@ -51,12 +53,34 @@ impl Write for Tee {
     }
 }
 
+/// The tail of the pinned Lite0 after the block whose activation `ds` caches
+/// (`feature_output` `block_N`).
+pub fn pinned_tail(ds: &Dataset) -> Result<BackboneTail, TrainError> {
+    let block: usize = ds
+        .meta
+        .feature_output
+        .strip_prefix("block_")
+        .and_then(|n| n.parse().ok())
+        .ok_or_else(|| TrainError::BadDataset {
+            path: ds.root.clone(),
+            message: format!(
+                "features `{}` of shape {:?} are not a Lite0 block activation (`block_N`)",
+                ds.meta.feature_output, ds.meta.feature_shape
+            ),
+        })?;
+    BackboneTail::of(&pinned_lite0()?, block + 1)
+        .map_err(|e| TrainError::Config(format!("pinned backbone: {e}")))
+}
+
 /// Runs training and export; returns the manifest written.
 pub fn run(args: &RunArgs) -> Result<Manifest, TrainError> {
     let ds = Dataset::open(&args.dataset, None)?;
     let mut cfg = args.config.clone();
     if let Some(dir) = &args.init {
         cfg.init = Some(load_model_dir(dir)?.weights);
+    }
+    if ds.meta.feature_shape.len() == 3 && cfg.tail.is_none() {
+        cfg.tail = Some(pinned_tail(&ds)?);
     }
     let mut log = Tee {
         echo: args.echo,
@@ -74,8 +98,13 @@ pub fn run(args: &RunArgs) -> Result<Manifest, TrainError> {
     if let Some(n) = cfg.finetune_frames {
         train_idx.truncate(n);
     }
-    let raw_train = Frames::from_dataset(&ds, &train_idx)?;
-    let raw_val = Frames::from_dataset(&ds, &ds.split_indices(Split::Val))?;
+    let (raw_train, raw_val) = match &outcome.tail {
+        Some(t) => (t.raw_train.clone(), t.raw_val.clone()),
+        None => (
+            Frames::from_dataset(&ds, &train_idx)?,
+            Frames::from_dataset(&ds, &ds.split_indices(Split::Val))?,
+        ),
+    };
     let m = write_model_dir(
         &args.out,
         &outcome,

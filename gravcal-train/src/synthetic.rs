@@ -48,12 +48,27 @@ pub fn make_dataset(
     c: usize,
     seed: u64,
 ) -> Result<(), gravcal_host::dataset::DatasetError> {
+    make_dataset_shaped(root, sessions, per_session, "pooled", &[c], seed)
+}
+
+/// Like [`make_dataset`], with features of any shape under the output name `output` (e.g.
+/// `block_14`, `[192, 7, 7]`: a stand-in for cached block activations, to exercise
+/// fine-tuning the backbone tail).
+pub fn make_dataset_shaped(
+    root: &Path,
+    sessions: usize,
+    per_session: usize,
+    output: &str,
+    shape: &[usize],
+    seed: u64,
+) -> Result<(), gravcal_host::dataset::DatasetError> {
+    let c: usize = shape.iter().product();
     let meta = DatasetMeta {
         format_version: FORMAT_VERSION,
         backbone_id: "synthetic".into(),
         backbone_sha256: "0".repeat(64),
-        feature_output: "pooled".into(),
-        feature_shape: vec![c],
+        feature_output: output.into(),
+        feature_shape: shape.to_vec(),
         dtype: FeatureDtype::F32,
         input_normalization: "(x - 127) / 128".into(),
     };

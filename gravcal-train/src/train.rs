@@ -5,11 +5,14 @@
 //! burn's RNG), the epoch order from a SplitMix64 seeded with the seed and the epoch, and the
 //! `flex` backend runs single-threaded, so the same seed and data give bit-identical weights.
 //!
-//! What is trained: the heads. The hook for fine-tuning backbone blocks (the issue's variants)
-//! is the dataset's `feature_output`: a dataset whose features are a block activation rather
-//! than the pooled vector needs a trainable block module in front of [`GravCalModel`], trained
-//! with `lr_backbone` as a second Adam parameter group; this crate refuses such datasets today.
+//! What is trained is the dataset's choice: on pooled features (`[C]`) the heads; on a block
+//! activation (`[C, H, W]`, `gravcal dataset build --features-at N`) also the backbone tail
+//! from block N+1 and the head convolution ([`crate::backbone_tail`]), with its own Adam state
+//! and cosine schedule at `lr_backbone`. One loop serves both: the tail only changes where the
+//! pooled features of a batch come from. Validation and test frames go through the current
+//! tail once per evaluation, then through the same heads code as the pooled case.
 
+use crate::backbone_tail::{TailModel, tail_finite};
 use crate::data::{Frames, Standardization};
 use crate::error::TrainError;
 use crate::gate_calibration::{self, CalibrationFit, GateCalibration};
@@ -18,6 +21,8 @@ use crate::metrics::{RawOutputs, Scores, run_heads, score};
 use crate::model::{GravCalModel, Variant, default_dims, init_weights};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
+use burn::tensor::TensorData;
+use gravcal_host::backbone::finetuned_tail::BackboneTail;
 use gravcal_host::dataset::{Dataset, Split};
 use gravcal_host::heads_blob::{HeadsWeights, SplitMix64};
 use gravcal_nostd::blob::Dims;
@@ -33,7 +38,7 @@ pub struct TrainConfig {
     pub batch: usize,
     /// Peak learning rate of the heads.
     pub lr_heads: f64,
-    /// Learning rate of unfrozen backbone blocks (unused while only heads train; recorded).
+    /// Peak learning rate of the backbone tail (datasets of block activations).
     pub lr_backbone: f64,
     /// Seed of init and shuffling.
     pub seed: u64,
@@ -50,6 +55,11 @@ pub struct TrainConfig {
     pub calibrate_gate: bool,
     /// Show a progress bar.
     pub progress: bool,
+    /// The pinned backbone's tail from the block after the dataset's cached activation, the
+    /// starting point of fine-tuning; required for (and only used with) block-activation
+    /// datasets. Filled by [`crate::run::run`] from the checkpoint.
+    #[serde(skip)]
+    pub tail: Option<BackboneTail>,
 }
 
 impl Default for TrainConfig {
@@ -66,6 +76,7 @@ impl Default for TrainConfig {
             standardize: true,
             calibrate_gate: true,
             progress: false,
+            tail: None,
         }
     }
 }
@@ -124,6 +135,96 @@ pub struct TrainOutcome {
     pub seconds_per_epoch: f64,
     /// Peak resident memory (VmHWM), MiB.
     pub peak_rss_mib: f64,
+    /// The fine-tuned tail of the best epoch, when the dataset held block activations.
+    pub tail: Option<TailOutcome>,
+}
+
+/// What fine-tuning the backbone tail produced.
+#[derive(Clone, Debug)]
+pub struct TailOutcome {
+    /// The tail weights of the best epoch.
+    pub tail: BackboneTail,
+    /// Pooled raw (unstandardized) features of the train frames through that tail.
+    pub raw_train: Frames,
+    /// And of the validation frames.
+    pub raw_val: Frames,
+}
+
+/// Block-activation frames in channels-last order (`[H, W, C]` per frame) and their shape.
+struct Activations {
+    h: usize,
+    w: usize,
+    c: usize,
+}
+
+impl Activations {
+    /// Checks the dataset's activation shape against the tail and reorders `frames` from the
+    /// cached `[C, H, W]` to `[H, W, C]` in place.
+    fn prepare(
+        ds: &Dataset,
+        tail: &BackboneTail,
+        frames: &mut [&mut Frames],
+    ) -> Result<Self, TrainError> {
+        let bad = |message: String| TrainError::BadDataset {
+            path: ds.root.clone(),
+            message,
+        };
+        let shape = &ds.meta.feature_shape;
+        let expected_in = tail
+            .blocks
+            .first()
+            .map(|b| b.expand.as_ref().map_or(b.depthwise.in_ch, |e| e.in_ch))
+            .unwrap_or(0);
+        let want = format!("block_{}", tail.first_block - 1);
+        if ds.meta.feature_output != want || shape[0] != expected_in {
+            return Err(bad(format!(
+                "features `{}` {:?}: the tail from block {} needs `{want}` with {expected_in} channels",
+                ds.meta.feature_output, shape, tail.first_block
+            )));
+        }
+        let (c, h, w) = (shape[0], shape[1], shape[2]);
+        for f in frames.iter_mut() {
+            let mut hwc = vec![0.0f32; c * h * w];
+            for row in f.features.chunks_exact_mut(c * h * w) {
+                for ch in 0..c {
+                    for p in 0..h * w {
+                        hwc[p * c + ch] = row[ch * h * w + p];
+                    }
+                }
+                row.copy_from_slice(&hwc);
+            }
+        }
+        Ok(Activations { h, w, c })
+    }
+
+    /// The activations of frames `idx` as `[B, H, W, C]`.
+    fn batch(&self, frames: &Frames, idx: &[usize], device: &Device) -> Tensor<4> {
+        let mut v = Vec::with_capacity(idx.len() * frames.c);
+        for &i in idx {
+            v.extend_from_slice(frames.feature(i));
+        }
+        Tensor::from_data(
+            TensorData::new(v, [idx.len(), self.h, self.w, self.c]),
+            device,
+        )
+    }
+
+    /// `frames` with their activations replaced by the tail's pooled features (raw).
+    fn pooled(&self, tail: &TailModel, frames: &Frames, device: &Device) -> Frames {
+        let idx: Vec<usize> = (0..frames.len()).collect();
+        let mut features = Vec::new();
+        let mut c = 0;
+        for chunk in idx.chunks(64) {
+            let f = tail.forward(self.batch(frames, chunk, device));
+            c = f.dims()[1];
+            features.extend(f.into_data().try_to_vec::<f32>().unwrap_or_default());
+        }
+        Frames {
+            c,
+            features,
+            ..frames.clone_labels()
+        }
+    }
 }
 
 /// Frames and sessions per split.
@@ -190,17 +291,30 @@ pub fn train(
             "epochs and batch must be > 0 and lr-heads finite and > 0".into(),
         ));
     }
-    if ds.meta.feature_shape.len() != 1 {
-        return Err(TrainError::BadDataset {
-            path: ds.root.clone(),
-            message: format!(
-                "features `{}` of shape {:?}: this trainer takes pooled (1-D) features; \
-                 training on block activations (fine-tuning backbone blocks) is not built yet",
-                ds.meta.feature_output, ds.meta.feature_shape
-            ),
-        });
+    let finetune = match (ds.meta.feature_shape.len(), &cfg.tail) {
+        (1, _) => None,
+        (3, Some(t)) => Some(t.clone()),
+        (3, None) => {
+            return Err(TrainError::Config(format!(
+                "{}: block activations need the backbone tail to fine-tune (TrainConfig::tail)",
+                ds.root.display()
+            )));
+        }
+        (_, _) => {
+            return Err(TrainError::BadDataset {
+                path: ds.root.clone(),
+                message: format!(
+                    "features `{}` of shape {:?}: expected pooled `[C]` or a block activation `[C, H, W]`",
+                    ds.meta.feature_output, ds.meta.feature_shape
+                ),
+            });
+        }
+    };
+    if finetune.is_some() && !(cfg.lr_backbone.is_finite() && cfg.lr_backbone >= 0.0) {
+        return Err(TrainError::Config(
+            "lr-backbone must be finite and >= 0".into(),
+        ));
     }
-    let c = ds.meta.feature_len();
     let mut train_idx = ds.split_indices(Split::Train);
     if let Some(n) = cfg.finetune_frames {
         train_idx.truncate(n);
@@ -214,6 +328,22 @@ pub fn train(
     let mut train_set = Frames::from_dataset(ds, &train_idx)?;
     let mut val_set = Frames::from_dataset(ds, &ds.split_indices(Split::Val))?;
     let mut test_set = Frames::from_dataset(ds, &ds.split_indices(Split::Test))?;
+    let plain = Device::flex();
+    let device = plain.clone().autodiff();
+    // Fine-tuning: the activations stay as they are (channels-last) and every evaluation
+    // pools them through the current tail; `*_set` then hold pooled features.
+    let mut tail_state = None;
+    if let Some(base) = &finetune {
+        let acts =
+            Activations::prepare(ds, base, &mut [&mut train_set, &mut val_set, &mut test_set])?;
+        let tail0 = TailModel::from_host(base, &plain)?;
+        let raw = [train_set, val_set, test_set];
+        train_set = acts.pooled(&tail0, &raw[0], &plain);
+        val_set = acts.pooled(&tail0, &raw[1], &plain);
+        test_set = acts.pooled(&tail0, &raw[2], &plain);
+        tail_state = Some((acts, raw, TailModel::from_host(base, &device)?));
+    }
+    let c = train_set.c;
     let summary = DataSummary {
         train_frames: train_set.len(),
         train_sessions: train_set.sessions(),
@@ -262,16 +392,23 @@ pub fn train(
         s
     });
 
-    let plain = Device::flex();
-    let device = plain.clone().autodiff();
     let mut model = GravCalModel::from_weights(&initial, &device);
     let mut optim = AdamConfig::new().with_epsilon(1e-8).init();
+    let mut optim_tail = AdamConfig::new().with_epsilon(1e-8).init();
+    // The standardization as tensors, for batches pooled through the tail during training.
+    let std_tensors = standardization.as_ref().map(|s| {
+        let n = s.mean.len();
+        (
+            Tensor::<2>::from_data(TensorData::new(s.mean.clone(), [1, n]), &device),
+            Tensor::<2>::from_data(TensorData::new(s.std.clone(), [1, n]), &device),
+        )
+    });
     let steps_per_epoch = train_set.len().div_ceil(cfg.batch);
     let total_steps = steps_per_epoch * cfg.epochs;
 
     let initial_val_loss = run_heads(&model.valid(), &val_set, &plain, 256).loss;
     let mut history = Vec::new();
-    let mut best: Option<(f64, usize, HeadsWeights, RawOutputs)> = None;
+    let mut best: Option<(f64, usize, HeadsWeights, RawOutputs, Option<BackboneTail>)> = None;
     let mut step = 0usize;
     for epoch in 0..cfg.epochs {
         let t0 = Instant::now();
@@ -292,7 +429,17 @@ pub fn train(
         let (mut loss_sum, mut main_sum, mut seen, mut skipped) = (0.0f64, 0.0f64, 0usize, 0);
         for chunk in order.chunks(cfg.batch) {
             let b = train_set.batch(chunk, &device);
-            let fw = model.forward(b.features, b.prior, Variant::Fused);
+            let features = match &tail_state {
+                Some((acts, raw, tail)) => {
+                    let f = tail.forward(acts.batch(&raw[0], chunk, &device));
+                    match &std_tensors {
+                        Some((m, s)) => (f - m.clone()) / s.clone(),
+                        None => f,
+                    }
+                }
+                None => b.features,
+            };
+            let fw = model.forward(features, b.prior, Variant::Fused);
             let l = loss(&fw, b.gt, b.tau_star);
             let total = l.total.clone().into_scalar::<f32>();
             if !total.is_finite() {
@@ -301,9 +448,15 @@ pub fn train(
                 loss_sum += total as f64 * chunk.len() as f64;
                 main_sum += l.main.clone().into_scalar::<f32>() as f64 * chunk.len() as f64;
                 seen += chunk.len();
-                let grads = GradientsParams::from_grads(l.total.backward(), &model);
+                let mut g = l.total.backward();
+                let grads = GradientsParams::from_module(&mut g, &model);
                 let lr = cosine_lr(cfg.lr_heads, step, total_steps);
                 model = optim.step(lr, model, grads);
+                if let Some((acts, raw, tail)) = tail_state.take() {
+                    let tg = GradientsParams::from_module(&mut g, &tail);
+                    let lr_b = cosine_lr(cfg.lr_backbone, step, total_steps);
+                    tail_state = Some((acts, raw, optim_tail.step(lr_b, tail, tg)));
+                }
             }
             step += 1;
             bar.inc(1);
@@ -312,11 +465,21 @@ pub fn train(
 
         let valid = model.valid();
         let w = valid.to_weights();
-        if !weights_finite(&w) {
+        let tail_w = finetune
+            .as_ref()
+            .zip(tail_state.as_ref())
+            .map(|(base, (_, _, t))| t.valid().to_host(base));
+        if !weights_finite(&w) || tail_w.as_ref().is_some_and(|t| !tail_finite(t)) {
             return Err(TrainError::Diverged(format!(
                 "non-finite weights after epoch {}",
                 epoch + 1
             )));
+        }
+        if let (Some((acts, raw, t)), Some(s)) = (&tail_state, &standardization) {
+            val_set = acts.pooled(&t.valid(), &raw[1], &plain);
+            s.apply(&mut val_set);
+        } else if let Some((acts, raw, t)) = &tail_state {
+            val_set = acts.pooled(&t.valid(), &raw[1], &plain);
         }
         let raw = run_heads(&valid, &val_set, &plain, 256);
         let val_scores = score(&val_set, &raw, &GateCalibration::IDENTITY);
@@ -357,11 +520,11 @@ pub fn train(
             st.fused.mean
         };
         if best.as_ref().is_none_or(|b| key < b.0) {
-            best = Some((key, epoch + 1, w, raw));
+            best = Some((key, epoch + 1, w, raw, tail_w));
         }
         history.push(row);
     }
-    let Some((_, best_epoch, weights, raw)) = best else {
+    let Some((_, best_epoch, weights, raw, best_tail)) = best else {
         return Err(TrainError::Config("no epoch ran".into()));
     };
 
@@ -378,6 +541,24 @@ pub fn train(
         }
     };
     let val = score(&val_set, &raw, &calibration.chosen);
+    // Fine-tuned: the test frames (and, for export, train and validation) through the best tail.
+    let tail = match (&tail_state, &finetune, best_tail) {
+        (Some((acts, raw, _)), Some(_), Some(t)) => {
+            let m = TailModel::from_host(&t, &plain)?;
+            let raw_train = acts.pooled(&m, &raw[0], &plain);
+            let raw_val = acts.pooled(&m, &raw[1], &plain);
+            test_set = acts.pooled(&m, &raw[2], &plain);
+            if let Some(s) = &standardization {
+                s.apply(&mut test_set);
+            }
+            Some(TailOutcome {
+                tail: t,
+                raw_train,
+                raw_val,
+            })
+        }
+        _ => None,
+    };
     let test = (!test_set.is_empty()).then(|| {
         let m = GravCalModel::from_weights(&weights, &plain);
         score(
@@ -420,5 +601,6 @@ pub fn train(
         summary,
         seconds_per_epoch,
         peak_rss_mib: peak,
+        tail,
     })
 }

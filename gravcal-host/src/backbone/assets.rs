@@ -22,6 +22,7 @@ use std::process::Command;
 use sha2::{Digest, Sha256};
 
 use super::efficientnet::EfficientNetLite;
+use super::finetuned_tail::{BackboneTail, TailError};
 use super::manifest::Manifest;
 use super::onnx_writer::{ExportOptions, OnnxWriteError, write_efficientnet_onnx};
 use super::torch_checkpoint::{Checkpoint, CheckpointError};
@@ -83,6 +84,8 @@ pub enum AssetError {
     Checkpoint(#[from] CheckpointError),
     #[error(transparent)]
     Onnx(#[from] OnnxWriteError),
+    #[error(transparent)]
+    Tail(#[from] TailError),
 }
 
 fn io_err(path: &Path) -> impl Fn(std::io::Error) -> AssetError + '_ {
@@ -90,6 +93,14 @@ fn io_err(path: &Path) -> impl Fn(std::io::Error) -> AssetError + '_ {
         path: path.to_path_buf(),
         source,
     }
+}
+
+/// sha256 of bytes, lowercase hex.
+pub fn sha256_bytes(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
 }
 
 /// sha256 of a file, lowercase hex.
@@ -311,6 +322,63 @@ impl Assets {
         write_efficientnet_onnx(&net, &opts, &onnx)?;
         manifest.write_for(&onnx).map_err(io_err(&onnx))?;
         Ok(onnx)
+    }
+}
+
+impl Assets {
+    /// Path of the pinned Lite0 with a fine-tuned tail whose graph has sha256 `sha256`.
+    pub fn finetuned_onnx_path(&self, sha256: &str) -> PathBuf {
+        let short: String = sha256.chars().take(16).collect();
+        self.home
+            .join("backbone")
+            .join(format!("efficientnet-lite0-ft-{short}.onnx"))
+    }
+
+    /// The backbone of a model folder that fine-tuned the tail of the pinned Lite0: the
+    /// checkpoint with the tail of `tail_file` (a [`BackboneTail`] safetensors) swapped in,
+    /// written into the cache on first use and checked against `sha256` (the model
+    /// manifest's pin), so a model always runs the graph it was trained and evaluated with.
+    pub fn ensure_finetuned_backbone(
+        &self,
+        tail_file: &Path,
+        sha256: &str,
+        progress: &mut dyn FnMut(&str),
+    ) -> Result<PathBuf, AssetError> {
+        let onnx = self.finetuned_onnx_path(sha256);
+        let manifest = Manifest::lite0_finetuned();
+        if onnx.exists()
+            && Manifest::for_model(&onnx).is_ok_and(|m| m == manifest)
+            && verify_sha256(&onnx, sha256).is_ok()
+        {
+            return Ok(onnx);
+        }
+        let pth = self.ensure_weights(progress)?;
+        progress(&format!(
+            "writing {} (the pinned Lite0 with the tail of {})",
+            onnx.display(),
+            tail_file.display()
+        ));
+        let ckpt = Checkpoint::open(&pth)?;
+        let net = EfficientNetLite::lite0_from_checkpoint(&ckpt)?;
+        let bytes = std::fs::read(tail_file).map_err(io_err(tail_file))?;
+        let tail = BackboneTail::from_safetensors(&bytes, &net, tail_file)?;
+        let net = tail.apply_to(&net)?;
+        if let Some(parent) = onnx.parent() {
+            std::fs::create_dir_all(parent).map_err(io_err(parent))?;
+        }
+        write_efficientnet_onnx(&net, &finetuned_export_options(), &onnx)?;
+        manifest.write_for(&onnx).map_err(io_err(&onnx))?;
+        verify_sha256(&onnx, sha256)?;
+        Ok(onnx)
+    }
+}
+
+/// How a backbone with a fine-tuned tail is written: the pooled feature only (the ImageNet
+/// classifier no longer matches the fine-tuned head convolution).
+pub fn finetuned_export_options() -> ExportOptions {
+    ExportOptions {
+        logits: false,
+        ..ExportOptions::default()
     }
 }
 

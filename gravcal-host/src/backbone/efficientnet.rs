@@ -283,28 +283,38 @@ impl EfficientNetLite {
         };
         x = conv_reference(&x, &self.stem);
         for b in &self.blocks {
-            let input = x.clone();
-            if let Some(e) = &b.expand {
-                x = conv_reference(&x, e);
-            }
-            x = conv_reference(&x, &b.depthwise);
-            x = conv_reference(&x, &b.project);
-            if b.residual {
-                for (a, i) in x.data.iter_mut().zip(&input.data) {
-                    *a += i;
-                }
-            }
+            x = block_reference(&x, b);
         }
-        x = conv_reference(&x, &self.head);
-        let hw = (x.h * x.w) as f32;
-        let feat: Vec<f32> = x
-            .data
-            .chunks_exact(x.h * x.w)
-            .map(|c| c.iter().sum::<f32>() / hw)
-            .collect();
+        let feat = pooled_head_reference(&x, &self.head);
         let logits = linear_reference(&feat, &self.classifier);
         (feat, logits)
     }
+}
+
+/// One MBConv block of the reference forward pass.
+pub fn block_reference(input: &Activation, b: &Block) -> Activation {
+    let mut x = input.clone();
+    if let Some(e) = &b.expand {
+        x = conv_reference(&x, e);
+    }
+    x = conv_reference(&x, &b.depthwise);
+    x = conv_reference(&x, &b.project);
+    if b.residual {
+        for (a, i) in x.data.iter_mut().zip(&input.data) {
+            *a += i;
+        }
+    }
+    x
+}
+
+/// The head convolution and global average pooling of the reference forward pass.
+pub fn pooled_head_reference(x: &Activation, head: &Conv) -> Vec<f32> {
+    let x = conv_reference(x, head);
+    let hw = (x.h * x.w) as f32;
+    x.data
+        .chunks_exact(x.h * x.w)
+        .map(|c| c.iter().sum::<f32>() / hw)
+        .collect()
 }
 
 /// A CHW activation map of the reference forward pass.

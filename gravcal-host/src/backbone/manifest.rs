@@ -79,6 +79,15 @@ impl Manifest {
         }
     }
 
+    /// The manifest of the pinned Lite0 with a fine-tuned tail (pooled feature only).
+    pub fn lite0_finetuned() -> Self {
+        Manifest {
+            name: "efficientnet-lite0-finetuned".into(),
+            logits_output: None,
+            ..Self::lite0()
+        }
+    }
+
     /// The manifest of the shipped EfficientNet-Lite0: TF-style inputs, (v − 127) / 128.
     pub fn lite0() -> Self {
         Manifest {

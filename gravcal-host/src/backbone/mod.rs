@@ -7,6 +7,7 @@
 //! |---|---|
 //! | [`torch_checkpoint`] | `.pth` → named `f32` tensors (pytorch-reader) |
 //! | [`efficientnet`] | the Lite0 architecture, BatchNorm folding, a direct reference forward |
+//! | [`finetuned_tail`] | trained last blocks + head conv on top of the pinned checkpoint |
 //! | [`onnx_writer`] | the ONNX graph with tract's protobuf types |
 //! | [`manifest`] | input size, normalization and output names of a backbone file |
 //! | [`runtime`] | loading and running a backbone with tract |
@@ -19,6 +20,7 @@ pub mod assets;
 pub mod bench;
 pub mod camera;
 pub mod efficientnet;
+pub mod finetuned_tail;
 pub mod image_input;
 pub mod manifest;
 pub mod onnx_writer;

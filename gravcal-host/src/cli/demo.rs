@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use clap::Args;
 use gravcal_host::backbone::runtime::{Backbone, RuntimeOptions};
-use gravcal_host::cli_backbone::{BackboneArg, resolve_backbone};
+use gravcal_host::cli_backbone::{BackboneArg, resolve_model_backbone};
 use gravcal_host::dataset::build::{BuildOptions, build};
 use gravcal_host::dataset::{Dataset, FeatureDtype, Split, SplitSpec};
 use gravcal_host::evaluate::evaluate;
@@ -87,7 +87,7 @@ pub fn run(a: &DemoArgs) -> Result<(), String> {
     let pano_path = registry_panorama(&a.panorama)?;
     let model_dir = a.model.clone().unwrap_or_else(default_model_dir);
     let model = Model::load(&model_dir).map_err(|e| e.to_string())?;
-    let bb_path = resolve_backbone(&a.backbone).map_err(|e| e.to_string())?;
+    let bb_path = resolve_model_backbone(&a.backbone, &model).map_err(|e| e.to_string())?;
     let backbone =
         Backbone::load(&bb_path, RuntimeOptions::default()).map_err(|e| e.to_string())?;
 

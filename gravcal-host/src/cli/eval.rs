@@ -3,7 +3,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 use gravcal_host::backbone::runtime::{Backbone, RuntimeOptions};
-use gravcal_host::cli_backbone::{BackboneArg, resolve_backbone};
+use gravcal_host::cli_backbone::{BackboneArg, resolve_model_backbone};
 use gravcal_host::dataset::Split;
 use gravcal_host::evaluate::evaluate;
 use gravcal_host::model::{Model, default_model_dir};
@@ -41,7 +41,7 @@ pub fn run(a: &EvalArgs) -> Result<(), String> {
     let backbone = if a.no_latency {
         None
     } else {
-        let path = resolve_backbone(&a.backbone).map_err(|e| e.to_string())?;
+        let path = resolve_model_backbone(&a.backbone, &model).map_err(|e| e.to_string())?;
         Some(Backbone::load(&path, RuntimeOptions::default()).map_err(|e| e.to_string())?)
     };
     let (frames, latency) = evaluate(&a.dataset, split, &model, backbone.as_ref(), !a.no_vp)

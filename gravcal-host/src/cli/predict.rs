@@ -3,7 +3,7 @@ use std::path::{Path, PathBuf};
 
 use clap::Args;
 use gravcal_host::backbone::runtime::{Backbone, RuntimeOptions};
-use gravcal_host::cli_backbone::{BackboneArg, resolve_backbone};
+use gravcal_host::cli_backbone::{BackboneArg, resolve_model_backbone};
 use gravcal_host::model::{Model, default_model_dir};
 use gravcal_host::overlay::write_overlay;
 use gravcal_host::predict::{Predictor, angle_deg, parse_camera, parse_vec3};
@@ -131,7 +131,7 @@ pub fn run(a: &PredictArgs) -> Result<(), String> {
     let jobs = jobs(a)?;
     let model_dir = a.model.clone().unwrap_or_else(default_model_dir);
     let model = Model::load(&model_dir).map_err(|e| e.to_string())?;
-    let path = resolve_backbone(&a.backbone).map_err(|e| e.to_string())?;
+    let path = resolve_model_backbone(&a.backbone, &model).map_err(|e| e.to_string())?;
     let backbone = Backbone::load(&path, RuntimeOptions::default()).map_err(|e| e.to_string())?;
     let predictor = Predictor::new(backbone, model).map_err(|e| e.to_string())?;
     if let Some(d) = a.overlay.as_ref().filter(|_| a.image.is_dir()) {

@@ -1,0 +1,229 @@
+//! A fine-tuned backbone tail: the last MBConv blocks and the head convolution of the pinned
+//! EfficientNet-Lite0, with weights from the trainer (the paper's recipe fine-tunes "the last
+//! MBConv blocks and the 1×1 head convolution", section 5).
+//!
+//! A model folder that carries one ships only these weights (`backbone_tail.safetensors`,
+//! BatchNorm folded, f32), not a whole backbone: the full graph is the pinned checkpoint with
+//! the tail swapped in, written by [`crate::backbone::onnx_writer`] into the cache on first use
+//! ([`crate::backbone::assets::Assets::ensure_finetuned_backbone`]) and checked against the
+//! sha256 the model's manifest pins. Tensor names are the checkpoint's layer names
+//! (`_blocks.15._expand_conv.weight`, `_conv_head.bias`, ...), shapes as in [`Conv`]; the
+//! safetensors metadata holds `format` and `first_block`.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use safetensors::{Dtype, SafeTensors, tensor::TensorView};
+
+use super::efficientnet::{
+    Activation, Block, Conv, EfficientNetLite, block_reference, pooled_head_reference,
+};
+
+/// File name of the tail in a model folder.
+pub const TAIL_FILE: &str = "backbone_tail.safetensors";
+/// `format` metadata value of this layout.
+pub const TAIL_FORMAT: &str = "gravcal-backbone-tail-1";
+
+/// Why a tail could not be read or used.
+#[derive(Debug, thiserror::Error)]
+pub enum TailError {
+    #[error("{path}: {message}")]
+    Invalid { path: PathBuf, message: String },
+    #[error("backbone tail from block {first_block}: the network has {count} blocks")]
+    FirstBlock { first_block: usize, count: usize },
+}
+
+fn invalid(path: &Path, message: impl Into<String>) -> TailError {
+    TailError::Invalid {
+        path: path.to_path_buf(),
+        message: message.into(),
+    }
+}
+
+/// Blocks `first_block..` and the head convolution of an EfficientNet-Lite.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BackboneTail {
+    /// Index of the first block of the tail (its input is the activation after block
+    /// `first_block − 1`, what `gravcal dataset build --features-at` caches).
+    pub first_block: usize,
+    pub blocks: Vec<Block>,
+    pub head: Conv,
+}
+
+impl BackboneTail {
+    /// The tail of `net` from `first_block` (a copy of its weights).
+    pub fn of(net: &EfficientNetLite, first_block: usize) -> Result<Self, TailError> {
+        if first_block == 0 || first_block >= net.blocks.len() {
+            return Err(TailError::FirstBlock {
+                first_block,
+                count: net.blocks.len(),
+            });
+        }
+        Ok(BackboneTail {
+            first_block,
+            blocks: net.blocks[first_block..].to_vec(),
+            head: net.head.clone(),
+        })
+    }
+
+    /// Every convolution, in order.
+    pub fn convs(&self) -> Vec<&Conv> {
+        let mut v = Vec::new();
+        for b in &self.blocks {
+            v.extend(b.expand.as_ref());
+            v.push(&b.depthwise);
+            v.push(&b.project);
+        }
+        v.push(&self.head);
+        v
+    }
+
+    fn convs_mut(&mut self) -> Vec<&mut Conv> {
+        let mut v = Vec::new();
+        for b in &mut self.blocks {
+            v.extend(b.expand.as_mut());
+            v.push(&mut b.depthwise);
+            v.push(&mut b.project);
+        }
+        v.push(&mut self.head);
+        v
+    }
+
+    /// Number of weights and biases.
+    pub fn parameters(&self) -> usize {
+        self.convs()
+            .iter()
+            .map(|c| c.weight.len() + c.bias.len())
+            .sum()
+    }
+
+    /// The pooled feature of the tail on the activation `x` that enters block `first_block`
+    /// (the direct reference forward pass of [`super::efficientnet`]).
+    pub fn forward_reference(&self, x: &Activation) -> Vec<f32> {
+        let mut x = x.clone();
+        for b in &self.blocks {
+            x = block_reference(&x, b);
+        }
+        pooled_head_reference(&x, &self.head)
+    }
+
+    /// `net` with this tail in place of its own (same layer shapes required).
+    pub fn apply_to(&self, net: &EfficientNetLite) -> Result<EfficientNetLite, TailError> {
+        let base = BackboneTail::of(net, self.first_block)?;
+        let mut out = net.clone();
+        for (a, b) in base.convs().iter().zip(self.convs()) {
+            if a.name != b.name
+                || a.weight.len() != b.weight.len()
+                || a.bias.len() != b.bias.len()
+                || (a.in_ch, a.out_ch, a.groups, a.kernel, a.stride, a.relu6)
+                    != (b.in_ch, b.out_ch, b.groups, b.kernel, b.stride, b.relu6)
+            {
+                return Err(invalid(
+                    Path::new(&b.name),
+                    format!(
+                        "layer `{}` does not match the backbone's `{}`",
+                        b.name, a.name
+                    ),
+                ));
+            }
+        }
+        out.blocks.truncate(self.first_block);
+        out.blocks.extend(self.blocks.iter().cloned());
+        out.head = self.head.clone();
+        Ok(out)
+    }
+
+    /// The safetensors bytes (f32, little-endian).
+    pub fn to_safetensors(&self) -> Result<Vec<u8>, TailError> {
+        let mut bufs: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+        for c in self.convs() {
+            let shape = vec![c.out_ch, c.in_ch / c.groups, c.kernel, c.kernel];
+            let w = c.weight.iter().flat_map(|v| v.to_le_bytes()).collect();
+            let b = c.bias.iter().flat_map(|v| v.to_le_bytes()).collect();
+            bufs.push((format!("{}.weight", c.name), shape, w));
+            bufs.push((format!("{}.bias", c.name), vec![c.out_ch], b));
+        }
+        let mut views = Vec::new();
+        for (name, shape, bytes) in &bufs {
+            let v = TensorView::new(Dtype::F32, shape.clone(), bytes)
+                .map_err(|e| invalid(Path::new(name), e.to_string()))?;
+            views.push((name.as_str(), v));
+        }
+        let meta = HashMap::from([
+            ("format".to_string(), TAIL_FORMAT.to_string()),
+            ("first_block".to_string(), self.first_block.to_string()),
+        ]);
+        safetensors::serialize(views, Some(meta))
+            .map_err(|e| invalid(Path::new("tail"), e.to_string()))
+    }
+
+    /// Reads a tail written by [`BackboneTail::to_safetensors`] onto the layer structure of
+    /// `net` (names, shapes, strides, activations come from `net`; the file must hold every
+    /// weight of the tail, finite, with the right shape). `path` names the file in errors.
+    pub fn from_safetensors(
+        bytes: &[u8],
+        net: &EfficientNetLite,
+        path: &Path,
+    ) -> Result<Self, TailError> {
+        let (_, meta) =
+            SafeTensors::read_metadata(bytes).map_err(|e| invalid(path, e.to_string()))?;
+        let meta = meta.metadata().clone().unwrap_or_default();
+        if meta.get("format").map(String::as_str) != Some(TAIL_FORMAT) {
+            return Err(invalid(
+                path,
+                format!("metadata `format` is not `{TAIL_FORMAT}`"),
+            ));
+        }
+        let first_block: usize = meta
+            .get("first_block")
+            .and_then(|s| s.parse().ok())
+            .ok_or_else(|| invalid(path, "metadata `first_block` is missing or not a number"))?;
+        let st = SafeTensors::deserialize(bytes).map_err(|e| invalid(path, e.to_string()))?;
+        let mut tail = BackboneTail::of(net, first_block)?;
+        for c in tail.convs_mut() {
+            let shape = [c.out_ch, c.in_ch / c.groups, c.kernel, c.kernel];
+            c.weight = read_f32(&st, &format!("{}.weight", c.name), &shape, path)?;
+            c.bias = read_f32(&st, &format!("{}.bias", c.name), &[c.out_ch], path)?;
+        }
+        if st.len() != 2 * tail.convs().len() {
+            return Err(invalid(
+                path,
+                format!("{} tensors, expected {}", st.len(), 2 * tail.convs().len()),
+            ));
+        }
+        Ok(tail)
+    }
+}
+
+fn read_f32(
+    st: &SafeTensors<'_>,
+    name: &str,
+    shape: &[usize],
+    path: &Path,
+) -> Result<Vec<f32>, TailError> {
+    let t = st
+        .tensor(name)
+        .map_err(|_| invalid(path, format!("tensor `{name}` is missing")))?;
+    if t.dtype() != Dtype::F32 || t.shape() != shape {
+        return Err(invalid(
+            path,
+            format!(
+                "tensor `{name}` is {:?} {:?}, expected F32 {shape:?}",
+                t.dtype(),
+                t.shape()
+            ),
+        ));
+    }
+    let v: Vec<f32> = t
+        .data()
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    if !v.iter().all(|x| x.is_finite()) {
+        return Err(invalid(
+            path,
+            format!("tensor `{name}` has non-finite values"),
+        ));
+    }
+    Ok(v)
+}

@@ -1,0 +1,256 @@
+//! A fine-tuned backbone tail on top of the pinned Lite0: the safetensors file round-trips and
+//! refuses broken files with typed errors, and the graph written from checkpoint + tail runs in
+//! tract to the same feature as the direct reference forward of the tail on the block-14
+//! activation of the pinned graph. Needs the downloaded weights (see `tests/common`).
+mod common;
+
+use std::collections::HashMap;
+
+use gravcal_host::backbone::assets::{AssetError, Assets, finetuned_export_options, sha256_bytes};
+use gravcal_host::backbone::efficientnet::{Activation, EfficientNetLite};
+use gravcal_host::backbone::finetuned_tail::{BackboneTail, TailError};
+use gravcal_host::backbone::onnx_writer::{efficientnet_to_onnx, encode};
+use gravcal_host::backbone::runtime::{Backbone, RuntimeOptions};
+use gravcal_host::backbone::torch_checkpoint::Checkpoint;
+use safetensors::{Dtype, tensor::TensorView};
+
+fn lite0() -> Option<EfficientNetLite> {
+    let pth = common::weights()?;
+    let ckpt = Checkpoint::open(&pth).expect("checkpoint opens");
+    Some(EfficientNetLite::lite0_from_checkpoint(&ckpt).expect("Lite0 weights"))
+}
+
+/// The pinned tail from block 15 with every weight changed by a seeded ±2 % factor (what a
+/// short fine-tuning does), so that a graph ignoring the tail would be caught.
+fn perturbed_tail(net: &EfficientNetLite) -> BackboneTail {
+    let mut t = BackboneTail::of(net, 15).expect("block 15 exists");
+    let mut s = 7u64;
+    let mut next = || {
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((s >> 40) as f32 / (1u64 << 24) as f32) * 0.04 - 0.02
+    };
+    for b in &mut t.blocks {
+        for c in b
+            .expand
+            .iter_mut()
+            .chain([&mut b.depthwise, &mut b.project])
+        {
+            c.weight.iter_mut().for_each(|w| *w *= 1.0 + next());
+            c.bias.iter_mut().for_each(|w| *w += next());
+        }
+    }
+    t.head.weight.iter_mut().for_each(|w| *w *= 1.0 + next());
+    t
+}
+
+fn pseudo_random_input(n: usize, seed: u64) -> Vec<f32> {
+    let mut s = seed;
+    (0..n)
+        .map(|_| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+        })
+        .collect()
+}
+
+#[test]
+fn tail_file_round_trips_and_refuses_broken_files() {
+    let Some(net) = lite0() else { return };
+    let tail = perturbed_tail(&net);
+    assert_eq!(tail.blocks.len(), 1);
+    // Block 15 (192 → 1152 → 320) and the head conv (320 → 1280): about 1 M parameters.
+    assert_eq!(tail.parameters(), 1_013_696);
+    let bytes = tail.to_safetensors().unwrap();
+    let path = std::path::Path::new("tail.safetensors");
+    let back = BackboneTail::from_safetensors(&bytes, &net, path).unwrap();
+    assert_eq!(back, tail);
+    // The unchanged tail swapped in gives the pinned network back.
+    let same = BackboneTail::of(&net, 15).unwrap();
+    assert_eq!(same.apply_to(&net).unwrap(), net);
+
+    let msg = |r: Result<BackboneTail, TailError>| r.unwrap_err().to_string();
+    assert!(
+        msg(BackboneTail::from_safetensors(
+            &bytes[..bytes.len() / 2],
+            &net,
+            path
+        ))
+        .contains("tail.safetensors")
+    );
+    assert!(msg(BackboneTail::from_safetensors(b"", &net, path)).contains("tail.safetensors"));
+    assert!(matches!(
+        BackboneTail::of(&net, 16),
+        Err(TailError::FirstBlock {
+            first_block: 16,
+            count: 16
+        })
+    ));
+
+    // Rewrite the file with one change each: no format, a NaN, a missing tensor, a wrong shape.
+    let rewrite = |meta: HashMap<String, String>,
+                   edit: &dyn Fn(&str, &mut Vec<f32>, &mut Vec<usize>) -> bool| {
+        let mut tensors: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+        for c in tail.convs() {
+            for (suffix, data, shape) in [
+                (
+                    "weight",
+                    &c.weight,
+                    vec![c.out_ch, c.in_ch / c.groups, c.kernel, c.kernel],
+                ),
+                ("bias", &c.bias, vec![c.out_ch]),
+            ] {
+                let name = format!("{}.{suffix}", c.name);
+                let (mut d, mut s) = (data.clone(), shape);
+                if edit(&name, &mut d, &mut s) {
+                    tensors.push((name, s, d.iter().flat_map(|v| v.to_le_bytes()).collect()));
+                }
+            }
+        }
+        let views: Vec<(&str, TensorView)> = tensors
+            .iter()
+            .map(|(n, s, b)| {
+                (
+                    n.as_str(),
+                    TensorView::new(Dtype::F32, s.clone(), b).unwrap(),
+                )
+            })
+            .collect();
+        safetensors::serialize(views, Some(meta)).unwrap()
+    };
+    let good_meta = || {
+        HashMap::from([
+            ("format".to_string(), "gravcal-backbone-tail-1".to_string()),
+            ("first_block".to_string(), "15".to_string()),
+        ])
+    };
+    let keep = |_: &str, _: &mut Vec<f32>, _: &mut Vec<usize>| true;
+    assert_eq!(
+        BackboneTail::from_safetensors(&rewrite(good_meta(), &keep), &net, path).unwrap(),
+        tail
+    );
+    let cases: Vec<(Vec<u8>, &str)> = vec![
+        (rewrite(HashMap::new(), &keep), "metadata `format`"),
+        (
+            rewrite(
+                HashMap::from([
+                    ("format".to_string(), "gravcal-backbone-tail-1".to_string()),
+                    ("first_block".to_string(), "x".to_string()),
+                ]),
+                &keep,
+            ),
+            "first_block",
+        ),
+        (
+            rewrite(good_meta(), &|n, d, _| {
+                if n == "_conv_head.weight" {
+                    d[5] = f32::NAN;
+                }
+                true
+            }),
+            "`_conv_head.weight` has non-finite values",
+        ),
+        (
+            rewrite(good_meta(), &|n, _, _| n != "_blocks.15._project_conv.bias"),
+            "`_blocks.15._project_conv.bias` is missing",
+        ),
+        (
+            rewrite(good_meta(), &|n, d, s| {
+                if n == "_conv_head.bias" {
+                    d.pop();
+                    s[0] -= 1;
+                }
+                true
+            }),
+            "`_conv_head.bias` is F32 [1279], expected F32 [1280]",
+        ),
+    ];
+    for (bytes, want) in cases {
+        let e = msg(BackboneTail::from_safetensors(&bytes, &net, path));
+        assert!(e.contains(want) && e.contains("tail.safetensors"), "{e}");
+    }
+}
+
+#[test]
+fn finetuned_graph_runs_the_tail_it_was_written_with() {
+    let Some(net) = lite0() else { return };
+    let Some(pth) = common::weights() else { return };
+    // A private cache holding only the checked weights: the graphs are written there.
+    let home = tempfile::tempdir().unwrap();
+    let assets = Assets {
+        home: home.path().to_path_buf(),
+    };
+    std::fs::create_dir_all(assets.weights_path().parent().unwrap()).unwrap();
+    std::fs::copy(&pth, assets.weights_path()).unwrap();
+
+    let tail = perturbed_tail(&net);
+    let tail_file = home.path().join("backbone_tail.safetensors");
+    std::fs::write(&tail_file, tail.to_safetensors().unwrap()).unwrap();
+    let onnx = encode(
+        &efficientnet_to_onnx(&tail.apply_to(&net).unwrap(), &finetuned_export_options()).unwrap(),
+    );
+    let sha = sha256_bytes(&onnx);
+
+    // A wrong pin is a checksum error, and a later call with the right one succeeds.
+    let wrong = "0".repeat(64);
+    match assets.ensure_finetuned_backbone(&tail_file, &wrong, &mut |_| {}) {
+        Err(AssetError::Checksum {
+            expected, found, ..
+        }) => {
+            assert_eq!(expected, wrong);
+            assert_eq!(found, sha);
+        }
+        other => panic!("expected a checksum error, got {other:?}"),
+    }
+    let path = assets
+        .ensure_finetuned_backbone(&tail_file, &sha, &mut |_| {})
+        .unwrap();
+    assert_eq!(std::fs::read(&path).unwrap(), onnx);
+    // Cached: the second call returns the same file without rewriting it.
+    let again = assets
+        .ensure_finetuned_backbone(&tail_file, &sha, &mut |_| {})
+        .unwrap();
+    assert_eq!(again, path);
+
+    let ft = Backbone::load(&path, RuntimeOptions::default()).unwrap();
+    assert_eq!(ft.feature_dim(), 1280);
+    let block = Backbone::load(
+        &assets.ensure_block_backbone(14, &mut |_| {}).unwrap(),
+        RuntimeOptions::default(),
+    )
+    .unwrap();
+    assert_eq!(block.feature_shape(), &[192, 7, 7]);
+    let input = pseudo_random_input(3 * 224 * 224, 3);
+    let act = block.run(&input).unwrap().features.remove(0);
+    let reference = tail.forward_reference(&Activation {
+        data: act,
+        c: 192,
+        h: 7,
+        w: 7,
+    });
+    let got = ft.run(&input).unwrap().features.remove(0);
+    let stock = BackboneTail::of(&net, 15)
+        .unwrap()
+        .forward_reference(&Activation {
+            data: block.run(&input).unwrap().features.remove(0),
+            c: 192,
+            h: 7,
+            w: 7,
+        });
+    let max_diff = |a: &[f32], b: &[f32]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max)
+    };
+    assert!(
+        max_diff(&got, &reference) < 1e-4,
+        "{}",
+        max_diff(&got, &reference)
+    );
+    // And the perturbation is visible: the pinned tail gives another feature.
+    assert!(max_diff(&got, &stock) > 1e-2, "{}", max_diff(&got, &stock));
+}

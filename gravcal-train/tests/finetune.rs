@@ -1,0 +1,140 @@
+//! Fine-tuning the backbone tail (block 15 + head conv of the pinned Lite0): the burn twin
+//! matches the host's reference forward, copies back exactly, and a short run on cached
+//! block activations writes a model folder whose tail and pinned graph the host accepts.
+//! Needs the downloaded Lite0 weights ($GRAVCAL_HOME, `.ci/fetch-assets`); skips without them
+//! unless `GRAVCAL_REQUIRE_ASSETS=1`.
+
+use burn::prelude::*;
+use burn::tensor::TensorData;
+use gravcal_host::backbone::efficientnet::{Activation, EfficientNetLite};
+use gravcal_host::backbone::finetuned_tail::{BackboneTail, TAIL_FILE};
+use gravcal_host::heads_blob::SplitMix64;
+use gravcal_train::backbone_tail::{TailModel, finetuned_onnx_bytes, pinned_lite0};
+use gravcal_train::run::{RunArgs, run};
+use gravcal_train::train::TrainConfig;
+
+fn lite0() -> Option<EfficientNetLite> {
+    match pinned_lite0() {
+        Ok(n) => Some(n),
+        Err(e) if std::env::var("GRAVCAL_REQUIRE_ASSETS").is_ok_and(|v| v == "1") => {
+            panic!("GRAVCAL_REQUIRE_ASSETS=1 but the Lite0 weights are not available: {e}")
+        }
+        Err(e) => {
+            eprintln!("SKIPPED: Lite0 weights not available ({e}); run .ci/fetch-assets");
+            None
+        }
+    }
+}
+
+#[test]
+fn burn_tail_matches_the_reference_forward_and_copies_back() {
+    let Some(net) = lite0() else { return };
+    for first in [15, 14] {
+        let tail = BackboneTail::of(&net, first).unwrap();
+        let c_in = net.blocks[first].expand.as_ref().unwrap().in_ch;
+        let (h, w) = (7, 7);
+        let mut rng = SplitMix64(first as u64);
+        // Post-ReLU-like activations of a realistic scale.
+        let chw: Vec<f32> = (0..c_in * h * w)
+            .map(|_| rng.uniform(2.0).max(0.0))
+            .collect();
+        let mut hwc = vec![0.0f32; chw.len()];
+        for ch in 0..c_in {
+            for p in 0..h * w {
+                hwc[p * c_in + ch] = chw[ch * h * w + p];
+            }
+        }
+        let reference = tail.forward_reference(&Activation {
+            data: chw,
+            c: c_in,
+            h,
+            w,
+        });
+        let device = Device::flex();
+        let model = TailModel::from_host(&tail, &device).unwrap();
+        let x = Tensor::<4>::from_data(TensorData::new(hwc, [1, h, w, c_in]), &device);
+        let got: Vec<f32> = model.forward(x).into_data().try_to_vec::<f32>().unwrap();
+        assert_eq!(got.len(), 1280);
+        let max = got
+            .iter()
+            .zip(&reference)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(max < 1e-4, "tail from block {first}: max difference {max}");
+        assert!(reference.iter().any(|v| *v > 0.1), "a non-trivial feature");
+        assert_eq!(model.to_host(&tail), tail, "weights copy back exactly");
+    }
+    // Strided blocks are refused with a message that says which ones work.
+    let e = TailModel::from_host(&BackboneTail::of(&net, 11).unwrap(), &Device::flex())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("stride 2") && e.contains("--features-at 11 to 14"),
+        "{e}"
+    );
+}
+
+#[test]
+fn short_finetune_writes_a_tail_the_host_runs() {
+    let Some(net) = lite0() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    gravcal_train::synthetic::make_dataset_shaped(&data, 5, 8, "block_14", &[192, 7, 7], 3)
+        .unwrap();
+    let out = dir.path().join("model");
+    let args = RunArgs {
+        dataset: data.clone(),
+        out: out.clone(),
+        init: None,
+        config: TrainConfig {
+            epochs: 2,
+            batch: 8,
+            lr_heads: 1e-3,
+            lr_backbone: 1e-3,
+            seed: 4,
+            ..TrainConfig::default()
+        },
+        calibration_frames: usize::MAX,
+        command_line: "test".into(),
+        echo: false,
+    };
+    let m = run(&args).unwrap();
+    assert_eq!(m.backbone.tail.as_deref(), Some(TAIL_FILE));
+    assert_eq!(m.backbone.id, "efficientnet-lite0-finetuned");
+    assert_eq!(m.backbone.feature_dim, 1280);
+    assert_eq!(m.dims.features, 1280);
+
+    let bytes = std::fs::read(out.join(TAIL_FILE)).unwrap();
+    let tail = BackboneTail::from_safetensors(&bytes, &net, &out.join(TAIL_FILE)).unwrap();
+    assert_eq!(tail.first_block, 15);
+    assert_ne!(
+        tail,
+        BackboneTail::of(&net, 15).unwrap(),
+        "the tail was trained"
+    );
+    let sha = gravcal_host::backbone::assets::sha256_bytes(&finetuned_onnx_bytes(&tail).unwrap());
+    assert_eq!(
+        m.backbone.sha256, sha,
+        "the manifest pins the graph of the written tail"
+    );
+
+    // The host reads the tail reference from the manifest.
+    let model = gravcal_host::model::Model::load(&out).unwrap();
+    let (path, pinned) = model.backbone_tail().unwrap().unwrap();
+    assert_eq!(path, out.join(TAIL_FILE));
+    assert_eq!(pinned, sha);
+    // Heads on a fine-tuned tail are not evaluated on other features.
+    let e = gravcal_host::evaluate::evaluate(
+        &data,
+        gravcal_host::dataset::Split::Test,
+        &model,
+        None,
+        false,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("expects") && e.contains("onnx-path --model"),
+        "{e}"
+    );
+}
