@@ -10,13 +10,14 @@ fn gravcal() -> Command {
 
 #[test]
 fn demo_runs_end_to_end_and_predict_answers() {
-    let Some((_, onnx)) = common::panoramas_and_backbone() else {
+    // The panoramas and the pinned weights; the commands find the model's own backbone
+    // (the shipped model's fine-tuned tail is written onto the pinned checkpoint on first use).
+    let Some(_) = common::panoramas_and_backbone() else {
         return;
     };
     let out = tempfile::tempdir().unwrap();
     let run = gravcal()
-        .args(["demo", "--frames", "12", "--backbone"])
-        .arg(&onnx)
+        .args(["demo", "--frames", "12"])
         .arg("--out")
         .arg(out.path())
         .output()
@@ -70,15 +71,7 @@ fn demo_runs_end_to_end_and_predict_answers() {
     let camera = format!("{},{},{},{}", cam["fx"], cam["fy"], cam["cx"], cam["cy"]);
     let overlay = out.path().join("overlay.png");
     let p = gravcal()
-        .args([
-            "predict",
-            "--image",
-            &row.image,
-            "--camera",
-            &camera,
-            "--backbone",
-        ])
-        .arg(&onnx)
+        .args(["predict", "--image", &row.image, "--camera", &camera])
         .arg(format!(
             "--prior={},{},{}",
             row.prior_x, row.prior_y, row.prior_z
@@ -109,14 +102,7 @@ fn demo_runs_end_to_end_and_predict_answers() {
     assert!(image::open(&overlay).is_ok());
     // Bad input: a prior of zeros is a clear error, not a panic.
     let bad = gravcal()
-        .args([
-            "predict",
-            "--image",
-            &row.image,
-            "--prior=0,0,0",
-            "--backbone",
-        ])
-        .arg(&onnx)
+        .args(["predict", "--image", &row.image, "--prior=0,0,0"])
         .output()
         .unwrap();
     assert!(!bad.status.success());

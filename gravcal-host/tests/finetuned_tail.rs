@@ -6,7 +6,7 @@ mod common;
 
 use std::collections::HashMap;
 
-use gravcal_host::backbone::assets::{AssetError, Assets, finetuned_export_options, sha256_bytes};
+use gravcal_host::backbone::assets::{AssetError, Assets, sha256_bytes};
 use gravcal_host::backbone::efficientnet::{Activation, EfficientNetLite};
 use gravcal_host::backbone::finetuned_tail::{BackboneTail, TailError};
 use gravcal_host::backbone::onnx_writer::{efficientnet_to_onnx, encode};
@@ -57,6 +57,9 @@ fn pseudo_random_input(n: usize, seed: u64) -> Vec<f32> {
         .collect()
 }
 
+/// Edits one tensor (name, data, shape) of a rewritten file; `false` drops it.
+type Edit = dyn Fn(&str, &mut Vec<f32>, &mut Vec<usize>) -> bool;
+
 #[test]
 fn tail_file_round_trips_and_refuses_broken_files() {
     let Some(net) = lite0() else { return };
@@ -91,8 +94,7 @@ fn tail_file_round_trips_and_refuses_broken_files() {
     ));
 
     // Rewrite the file with one change each: no format, a NaN, a missing tensor, a wrong shape.
-    let rewrite = |meta: HashMap<String, String>,
-                   edit: &dyn Fn(&str, &mut Vec<f32>, &mut Vec<usize>) -> bool| {
+    let rewrite = |meta: HashMap<String, String>, edit: &Edit| {
         let mut tensors: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
         for c in tail.convs() {
             for (suffix, data, shape) in [
@@ -190,7 +192,7 @@ fn finetuned_graph_runs_the_tail_it_was_written_with() {
     let tail_file = home.path().join("backbone_tail.safetensors");
     std::fs::write(&tail_file, tail.to_safetensors().unwrap()).unwrap();
     let onnx = encode(
-        &efficientnet_to_onnx(&tail.apply_to(&net).unwrap(), &finetuned_export_options()).unwrap(),
+        &efficientnet_to_onnx(&tail.apply_to(&net).unwrap(), &tail.export_options()).unwrap(),
     );
     let sha = sha256_bytes(&onnx);
 
@@ -253,4 +255,40 @@ fn finetuned_graph_runs_the_tail_it_was_written_with() {
     );
     // And the perturbation is visible: the pinned tail gives another feature.
     assert!(max_diff(&got, &stock) > 1e-2, "{}", max_diff(&got, &stock));
+
+    // With a spatial neck (8 channels): the graph flattens the 8×7×7 map in C, H, W order,
+    // as the reference does, and the file round-trips with its neck.
+    let mut necked = tail.clone();
+    let mut n = necked.empty_neck(8);
+    for (i, w) in n.weight.iter_mut().enumerate() {
+        *w = ((i * 7919) % 101) as f32 / 101.0 * 0.2 - 0.1;
+    }
+    n.bias.iter_mut().for_each(|b| *b = 0.05);
+    necked.neck = Some(n);
+    let bytes = necked.to_safetensors().unwrap();
+    assert_eq!(
+        BackboneTail::from_safetensors(&bytes, &net, &tail_file).unwrap(),
+        necked
+    );
+    let neck_file = home.path().join("necked.safetensors");
+    std::fs::write(&neck_file, &bytes).unwrap();
+    let onnx = encode(
+        &efficientnet_to_onnx(&necked.apply_to(&net).unwrap(), &necked.export_options()).unwrap(),
+    );
+    let path = assets
+        .ensure_finetuned_backbone(&neck_file, &sha256_bytes(&onnx), &mut |_| {})
+        .unwrap();
+    let ft = Backbone::load(&path, RuntimeOptions::default()).unwrap();
+    assert_eq!(ft.feature_dim(), 8 * 49);
+    let got = ft.run(&input).unwrap().features.remove(0);
+    let reference = necked.forward_reference(&Activation {
+        data: block.run(&input).unwrap().features.remove(0),
+        c: 192,
+        h: 7,
+        w: 7,
+    });
+    assert_eq!(reference.len(), 8 * 49);
+    assert!(reference.iter().any(|v| *v > 0.01));
+    let d = max_diff(&got, &reference);
+    assert!(d < 1e-4, "{d}");
 }

@@ -1,6 +1,7 @@
 //! The firmware example's committed backbone features (`firmware-example/assets/
-//! rendered-features.bin`) are what rendering the held-out panorama and running the real
-//! EfficientNet-Lite0 gives here: re-rendered and compared within a tolerance, because tract's
+//! rendered-features.bin`) are what rendering the held-out panorama and running the shipped
+//! model's backbone (the pinned EfficientNet-Lite0 with the model's fine-tuned tail, if any)
+//! gives here: re-rendered and compared within a tolerance, because tract's
 //! f32 kernels may differ in the last bits across CPUs (the reason the features are committed
 //! and the firmware's bit-exact golden values are computed from the committed copy).
 mod common;
@@ -16,9 +17,17 @@ use std::path::PathBuf;
 
 #[test]
 fn committed_features_are_the_backbone_on_the_rendered_frames() {
-    let Some((panoramas, onnx)) = common::panoramas_and_backbone() else {
+    let Some((panoramas, _)) = common::panoramas_and_backbone() else {
         return;
     };
+    let model =
+        gravcal_host::model::Model::load(&gravcal_host::model::default_model_dir()).unwrap();
+    let onnx = model
+        .ensure_backbone(
+            &gravcal_host::backbone::assets::Assets::from_env().unwrap(),
+            &mut |m| eprintln!("{m}"),
+        )
+        .unwrap();
     let pano = Panorama::load(&panoramas.join(PANORAMA_FILE)).unwrap();
     let backbone = Backbone::load(&onnx, RuntimeOptions::default()).unwrap();
     let (fresh, images) = render_features(&pano, &backbone).unwrap();

@@ -19,11 +19,12 @@ use burn::module::Param;
 use burn::nn::Linear;
 use burn::prelude::*;
 use burn::tensor::TensorData;
-use gravcal_host::backbone::assets::{Assets, finetuned_export_options};
+use gravcal_host::backbone::assets::Assets;
 use gravcal_host::backbone::efficientnet::{Conv, EfficientNetLite};
 use gravcal_host::backbone::finetuned_tail::BackboneTail;
 use gravcal_host::backbone::onnx_writer::{efficientnet_to_onnx, encode};
 use gravcal_host::backbone::torch_checkpoint::Checkpoint;
+use gravcal_host::heads_blob::SplitMix64;
 
 /// A depthwise `k×k` convolution, stride 1, zero padding `k / 2`, channels-last.
 #[derive(Module, Debug)]
@@ -105,13 +106,16 @@ impl TailBlock {
     }
 }
 
-/// The tail: blocks, the head convolution (+ ReLU6) and global average pooling.
+/// The tail: blocks, the head convolution (+ ReLU6) and global average pooling, or, with a
+/// spatial neck, the neck (+ ReLU6) and flattening in `C, H, W` order (as the ONNX graph).
 #[derive(Module, Debug)]
 pub struct TailModel {
     /// MBConv blocks `first_block..`.
     pub blocks: Vec<TailBlock>,
     /// The 1×1 head convolution to the feature width.
     pub head: Linear,
+    /// The spatial neck.
+    pub neck: Option<Linear>,
 }
 
 /// A 1×1 convolution `[out, in, 1, 1]` as a [`Linear`] (the host's rows are its weight rows).
@@ -170,6 +174,7 @@ impl TailModel {
         Ok(TailModel {
             blocks,
             head: pointwise(&tail.head, device),
+            neck: tail.neck.as_ref().map(|n| pointwise(n, device)),
         })
     }
 
@@ -200,6 +205,9 @@ impl TailModel {
                 .unwrap_or_default();
         }
         put(&mut out.head, &self.head);
+        if let (Some(c), Some(l)) = (out.neck.as_mut(), self.neck.as_ref()) {
+            put(c, l);
+        }
         out
     }
 
@@ -210,8 +218,18 @@ impl TailModel {
             y = b.forward(y);
         }
         let y = relu6(self.head.forward(y));
-        let [b, _, _, c] = y.dims();
-        y.mean_dim(1).mean_dim(2).reshape([b, c])
+        match &self.neck {
+            Some(n) => {
+                let y = relu6(n.forward(y));
+                let [b, h, w, c] = y.dims();
+                // [B, H, W, C] → [B, C, H, W] → [B, C·H·W], the graph's Flatten order.
+                y.permute([0, 3, 1, 2]).reshape([b, c * h * w])
+            }
+            None => {
+                let [b, _, _, c] = y.dims();
+                y.mean_dim(1).mean_dim(2).reshape([b, c])
+            }
+        }
     }
 }
 
@@ -242,6 +260,18 @@ pub fn finetuned_onnx_bytes(tail: &BackboneTail) -> Result<Vec<u8>, TrainError> 
         .apply_to(&pinned_lite0()?)
         .map_err(|e| err(e.to_string()))?;
     let model =
-        efficientnet_to_onnx(&net, &finetuned_export_options()).map_err(|e| err(e.to_string()))?;
+        efficientnet_to_onnx(&net, &tail.export_options()).map_err(|e| err(e.to_string()))?;
     Ok(encode(&model))
+}
+
+/// A seeded spatial neck `head channels → k` for `tail`: weights uniform in `±√(3/C)` (unit
+/// output variance for unit-variance inputs), bias 0.1 so that few units start dead under
+/// ReLU6.
+pub fn init_neck(tail: &BackboneTail, k: usize, seed: u64) -> Conv {
+    let mut n = tail.empty_neck(k);
+    let mut rng = SplitMix64(seed ^ 0x6e65_636b);
+    let a = (3.0 / n.in_ch as f32).sqrt();
+    n.weight.iter_mut().for_each(|w| *w = rng.uniform(a));
+    n.bias.iter_mut().for_each(|b| *b = 0.1);
+    n
 }

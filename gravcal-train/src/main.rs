@@ -34,6 +34,11 @@ struct Cli {
     /// Seed of initialisation and shuffling.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// With a block-activation dataset: add a spatial neck of K channels (1×1 conv + ReLU6
+    /// after the head convolution) and give the heads its flattened K×7×7 map instead of the
+    /// globally pooled feature.
+    #[arg(long, value_name = "K")]
+    spatial_neck: Option<usize>,
     /// Start from a trained model folder (Group II adaptation).
     #[arg(long)]
     init: Option<PathBuf>,
@@ -86,6 +91,7 @@ fn main() -> ExitCode {
             calibrate_gate: !cli.no_gate_calibration,
             progress: true,
             tail: None,
+            neck_channels: cli.spatial_neck,
         },
         calibration_frames: cli.calibration_frames.unwrap_or(DEFAULT_CALIBRATION_FRAMES),
         command_line: std::env::args().collect::<Vec<_>>().join(" "),

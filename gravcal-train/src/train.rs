@@ -12,7 +12,7 @@
 //! pooled features of a batch come from. Validation and test frames go through the current
 //! tail once per evaluation, then through the same heads code as the pooled case.
 
-use crate::backbone_tail::{TailModel, tail_finite};
+use crate::backbone_tail::{TailModel, init_neck, tail_finite};
 use crate::data::{Frames, Standardization};
 use crate::error::TrainError;
 use crate::gate_calibration::{self, CalibrationFit, GateCalibration};
@@ -22,7 +22,7 @@ use crate::model::{GravCalModel, Variant, default_dims, init_weights};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use burn::tensor::TensorData;
-use gravcal_host::backbone::finetuned_tail::BackboneTail;
+use gravcal_host::backbone::finetuned_tail::{BackboneTail, MAX_NECK_CHANNELS};
 use gravcal_host::dataset::{Dataset, Split};
 use gravcal_host::heads_blob::{HeadsWeights, SplitMix64};
 use gravcal_nostd::blob::Dims;
@@ -60,6 +60,9 @@ pub struct TrainConfig {
     /// datasets. Filled by [`crate::run::run`] from the checkpoint.
     #[serde(skip)]
     pub tail: Option<BackboneTail>,
+    /// Fine-tuning only: add a spatial neck of this many channels after the head convolution
+    /// and flatten its map instead of pooling (see `gravcal_host::backbone::finetuned_tail`).
+    pub neck_channels: Option<usize>,
 }
 
 impl Default for TrainConfig {
@@ -77,6 +80,7 @@ impl Default for TrainConfig {
             calibrate_gate: true,
             progress: false,
             tail: None,
+            neck_channels: None,
         }
     }
 }
@@ -292,8 +296,26 @@ pub fn train(
         ));
     }
     let finetune = match (ds.meta.feature_shape.len(), &cfg.tail) {
+        (1, _) if cfg.neck_channels.is_some() => {
+            return Err(TrainError::Config(
+                "a spatial neck needs a dataset of block activations (--features-at)".into(),
+            ));
+        }
         (1, _) => None,
-        (3, Some(t)) => Some(t.clone()),
+        (3, Some(t)) => {
+            let mut t = t.clone();
+            if let Some(k) = cfg.neck_channels {
+                if !(1..=MAX_NECK_CHANNELS).contains(&k) {
+                    return Err(TrainError::Config(format!(
+                        "neck channels {k}: expected 1..={MAX_NECK_CHANNELS}"
+                    )));
+                }
+                if t.neck.is_none() {
+                    t.neck = Some(init_neck(&t, k, cfg.seed));
+                }
+            }
+            Some(t)
+        }
         (3, None) => {
             return Err(TrainError::Config(format!(
                 "{}: block activations need the backbone tail to fine-tune (TrainConfig::tail)",

@@ -9,7 +9,7 @@ use burn::tensor::TensorData;
 use gravcal_host::backbone::efficientnet::{Activation, EfficientNetLite};
 use gravcal_host::backbone::finetuned_tail::{BackboneTail, TAIL_FILE};
 use gravcal_host::heads_blob::SplitMix64;
-use gravcal_train::backbone_tail::{TailModel, finetuned_onnx_bytes, pinned_lite0};
+use gravcal_train::backbone_tail::{TailModel, finetuned_onnx_bytes, init_neck, pinned_lite0};
 use gravcal_train::run::{RunArgs, run};
 use gravcal_train::train::TrainConfig;
 
@@ -29,8 +29,11 @@ fn lite0() -> Option<EfficientNetLite> {
 #[test]
 fn burn_tail_matches_the_reference_forward_and_copies_back() {
     let Some(net) = lite0() else { return };
-    for first in [15, 14] {
-        let tail = BackboneTail::of(&net, first).unwrap();
+    for (first, neck) in [(15, None), (14, None), (15, Some(6))] {
+        let mut tail = BackboneTail::of(&net, first).unwrap();
+        if let Some(k) = neck {
+            tail.neck = Some(init_neck(&tail, k, 2));
+        }
         let c_in = net.blocks[first].expand.as_ref().unwrap().in_ch;
         let (h, w) = (7, 7);
         let mut rng = SplitMix64(first as u64);
@@ -54,7 +57,7 @@ fn burn_tail_matches_the_reference_forward_and_copies_back() {
         let model = TailModel::from_host(&tail, &device).unwrap();
         let x = Tensor::<4>::from_data(TensorData::new(hwc, [1, h, w, c_in]), &device);
         let got: Vec<f32> = model.forward(x).into_data().try_to_vec::<f32>().unwrap();
-        assert_eq!(got.len(), 1280);
+        assert_eq!(got.len(), neck.map_or(1280, |k| k * 49));
         let max = got
             .iter()
             .zip(&reference)
@@ -81,60 +84,65 @@ fn short_finetune_writes_a_tail_the_host_runs() {
     let data = dir.path().join("data");
     gravcal_train::synthetic::make_dataset_shaped(&data, 5, 8, "block_14", &[192, 7, 7], 3)
         .unwrap();
-    let out = dir.path().join("model");
-    let args = RunArgs {
-        dataset: data.clone(),
-        out: out.clone(),
-        init: None,
-        config: TrainConfig {
-            epochs: 2,
-            batch: 8,
-            lr_heads: 1e-3,
-            lr_backbone: 1e-3,
-            seed: 4,
-            ..TrainConfig::default()
-        },
-        calibration_frames: usize::MAX,
-        command_line: "test".into(),
-        echo: false,
-    };
-    let m = run(&args).unwrap();
-    assert_eq!(m.backbone.tail.as_deref(), Some(TAIL_FILE));
-    assert_eq!(m.backbone.id, "efficientnet-lite0-finetuned");
-    assert_eq!(m.backbone.feature_dim, 1280);
-    assert_eq!(m.dims.features, 1280);
+    for neck in [None, Some(4)] {
+        let out = dir.path().join(format!("model-{neck:?}"));
+        let args = RunArgs {
+            dataset: data.clone(),
+            out: out.clone(),
+            init: None,
+            config: TrainConfig {
+                epochs: 2,
+                batch: 8,
+                lr_heads: 1e-3,
+                lr_backbone: 1e-3,
+                seed: 4,
+                neck_channels: neck,
+                ..TrainConfig::default()
+            },
+            calibration_frames: usize::MAX,
+            command_line: "test".into(),
+            echo: false,
+        };
+        let m = run(&args).unwrap();
+        let c = neck.map_or(1280, |k| k * 49);
+        assert_eq!(m.backbone.tail.as_deref(), Some(TAIL_FILE));
+        assert_eq!(m.backbone.id, "efficientnet-lite0-finetuned");
+        assert_eq!(m.backbone.feature_dim, c);
+        assert_eq!(m.dims.features, c);
 
-    let bytes = std::fs::read(out.join(TAIL_FILE)).unwrap();
-    let tail = BackboneTail::from_safetensors(&bytes, &net, &out.join(TAIL_FILE)).unwrap();
-    assert_eq!(tail.first_block, 15);
-    assert_ne!(
-        tail,
-        BackboneTail::of(&net, 15).unwrap(),
-        "the tail was trained"
-    );
-    let sha = gravcal_host::backbone::assets::sha256_bytes(&finetuned_onnx_bytes(&tail).unwrap());
-    assert_eq!(
-        m.backbone.sha256, sha,
-        "the manifest pins the graph of the written tail"
-    );
+        let bytes = std::fs::read(out.join(TAIL_FILE)).unwrap();
+        let tail = BackboneTail::from_safetensors(&bytes, &net, &out.join(TAIL_FILE)).unwrap();
+        assert_eq!(tail.first_block, 15);
+        assert_eq!(tail.neck.as_ref().map(|n| n.out_ch), neck);
+        let pinned = BackboneTail::of(&net, 15).unwrap();
+        assert_ne!(tail.blocks, pinned.blocks, "the blocks were trained");
+        assert_ne!(tail.head, pinned.head, "the head conv was trained");
+        let sha =
+            gravcal_host::backbone::assets::sha256_bytes(&finetuned_onnx_bytes(&tail).unwrap());
+        assert_eq!(
+            m.backbone.sha256, sha,
+            "the manifest pins the graph of the written tail"
+        );
 
-    // The host reads the tail reference from the manifest.
-    let model = gravcal_host::model::Model::load(&out).unwrap();
-    let (path, pinned) = model.backbone_tail().unwrap().unwrap();
-    assert_eq!(path, out.join(TAIL_FILE));
-    assert_eq!(pinned, sha);
-    // Heads on a fine-tuned tail are not evaluated on other features.
-    let e = gravcal_host::evaluate::evaluate(
-        &data,
-        gravcal_host::dataset::Split::Test,
-        &model,
-        None,
-        false,
-    )
-    .unwrap_err()
-    .to_string();
-    assert!(
-        e.contains("expects") && e.contains("onnx-path --model"),
-        "{e}"
-    );
+        // The host reads the tail reference from the manifest.
+        let model = gravcal_host::model::Model::load(&out).unwrap();
+        assert_eq!(model.feature_dim(), c);
+        let (path, pinned_sha) = model.backbone_tail().unwrap().unwrap();
+        assert_eq!(path, out.join(TAIL_FILE));
+        assert_eq!(pinned_sha, sha);
+        // Heads on a fine-tuned tail are not evaluated on other features.
+        let e = gravcal_host::evaluate::evaluate(
+            &data,
+            gravcal_host::dataset::Split::Test,
+            &model,
+            None,
+            false,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("expects") && e.contains("onnx-path --model"),
+            "{e}"
+        );
+    }
 }

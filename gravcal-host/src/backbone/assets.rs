@@ -366,19 +366,10 @@ impl Assets {
         if let Some(parent) = onnx.parent() {
             std::fs::create_dir_all(parent).map_err(io_err(parent))?;
         }
-        write_efficientnet_onnx(&net, &finetuned_export_options(), &onnx)?;
+        write_efficientnet_onnx(&net, &tail.export_options(), &onnx)?;
         manifest.write_for(&onnx).map_err(io_err(&onnx))?;
         verify_sha256(&onnx, sha256)?;
         Ok(onnx)
-    }
-}
-
-/// How a backbone with a fine-tuned tail is written: the pooled feature only (the ImageNet
-/// classifier no longer matches the fine-tuned head convolution).
-pub fn finetuned_export_options() -> ExportOptions {
-    ExportOptions {
-        logits: false,
-        ..ExportOptions::default()
     }
 }
 

@@ -8,7 +8,14 @@
 //! ([`crate::backbone::assets::Assets::ensure_finetuned_backbone`]) and checked against the
 //! sha256 the model's manifest pins. Tensor names are the checkpoint's layer names
 //! (`_blocks.15._expand_conv.weight`, `_conv_head.bias`, ...), shapes as in [`Conv`]; the
-//! safetensors metadata holds `format` and `first_block`.
+//! safetensors metadata holds `format`, `first_block` and, for a tail with a spatial neck,
+//! `neck_channels`.
+//!
+//! The optional **spatial neck** (beyond the paper; the trainer issue's "trainable spatial
+//! reduction of the pre-pool map"): a 1×1 convolution `1280 → K` with ReLU6 after the head
+//! convolution, whose `K × 7 × 7` map is flattened (`C, H, W` order) instead of globally
+//! pooled, so the heads see where in the image each pattern is. Its tensors are `neck.weight`
+//! `[K, 1280, 1, 1]` and `neck.bias` `[K]`.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -16,8 +23,14 @@ use std::path::{Path, PathBuf};
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
 
 use super::efficientnet::{
-    Activation, Block, Conv, EfficientNetLite, block_reference, pooled_head_reference,
+    Activation, Block, Conv, EfficientNetLite, block_reference, conv_reference,
+    pooled_head_reference,
 };
+use super::onnx_writer::{ExportOptions, Pooling};
+
+/// Most neck channels a tail file may declare (the flattened feature must fit the heads:
+/// `K · 7 · 7 ≤ gravcal_nostd::blob::MAX_FEATURES`).
+pub const MAX_NECK_CHANNELS: usize = 64;
 
 /// File name of the tail in a model folder.
 pub const TAIL_FILE: &str = "backbone_tail.safetensors";
@@ -48,7 +61,12 @@ pub struct BackboneTail {
     pub first_block: usize,
     pub blocks: Vec<Block>,
     pub head: Conv,
+    /// The spatial neck (flattened, not pooled), if any.
+    pub neck: Option<Conv>,
 }
+
+/// Name of the neck layer.
+pub const NECK_NAME: &str = "neck";
 
 impl BackboneTail {
     /// The tail of `net` from `first_block` (a copy of its weights).
@@ -63,6 +81,7 @@ impl BackboneTail {
             first_block,
             blocks: net.blocks[first_block..].to_vec(),
             head: net.head.clone(),
+            neck: None,
         })
     }
 
@@ -75,6 +94,7 @@ impl BackboneTail {
             v.push(&b.project);
         }
         v.push(&self.head);
+        v.extend(self.neck.as_ref());
         v
     }
 
@@ -86,7 +106,39 @@ impl BackboneTail {
             v.push(&mut b.project);
         }
         v.push(&mut self.head);
+        v.extend(self.neck.as_mut());
         v
+    }
+
+    /// The export options of the full graph with this tail: the feature output only (the
+    /// ImageNet classifier no longer matches a fine-tuned head convolution), and with a neck,
+    /// the neck and flattening in place of global pooling.
+    pub fn export_options(&self) -> ExportOptions {
+        ExportOptions {
+            logits: false,
+            neck: self.neck.iter().cloned().collect(),
+            pooling: if self.neck.is_some() {
+                Pooling::Flatten
+            } else {
+                Pooling::Global
+            },
+            ..ExportOptions::default()
+        }
+    }
+
+    /// A zero-initialised neck `head channels → k` (ReLU6), to be given trained weights.
+    pub fn empty_neck(&self, k: usize) -> Conv {
+        Conv {
+            name: NECK_NAME.into(),
+            in_ch: self.head.out_ch,
+            out_ch: k,
+            groups: 1,
+            kernel: 1,
+            stride: 1,
+            weight: vec![0.0; k * self.head.out_ch],
+            bias: vec![0.0; k],
+            relu6: true,
+        }
     }
 
     /// Number of weights and biases.
@@ -104,7 +156,10 @@ impl BackboneTail {
         for b in &self.blocks {
             x = block_reference(&x, b);
         }
-        pooled_head_reference(&x, &self.head)
+        match &self.neck {
+            Some(n) => conv_reference(&conv_reference(&x, &self.head), n).data,
+            None => pooled_head_reference(&x, &self.head),
+        }
     }
 
     /// `net` with this tail in place of its own (same layer shapes required).
@@ -143,16 +198,20 @@ impl BackboneTail {
             bufs.push((format!("{}.weight", c.name), shape, w));
             bufs.push((format!("{}.bias", c.name), vec![c.out_ch], b));
         }
+        let mut meta_entries = vec![
+            ("format".to_string(), TAIL_FORMAT.to_string()),
+            ("first_block".to_string(), self.first_block.to_string()),
+        ];
+        if let Some(n) = &self.neck {
+            meta_entries.push(("neck_channels".to_string(), n.out_ch.to_string()));
+        }
         let mut views = Vec::new();
         for (name, shape, bytes) in &bufs {
             let v = TensorView::new(Dtype::F32, shape.clone(), bytes)
                 .map_err(|e| invalid(Path::new(name), e.to_string()))?;
             views.push((name.as_str(), v));
         }
-        let meta = HashMap::from([
-            ("format".to_string(), TAIL_FORMAT.to_string()),
-            ("first_block".to_string(), self.first_block.to_string()),
-        ]);
+        let meta: HashMap<String, String> = meta_entries.into_iter().collect();
         safetensors::serialize(views, Some(meta))
             .map_err(|e| invalid(Path::new("tail"), e.to_string()))
     }
@@ -180,6 +239,19 @@ impl BackboneTail {
             .ok_or_else(|| invalid(path, "metadata `first_block` is missing or not a number"))?;
         let st = SafeTensors::deserialize(bytes).map_err(|e| invalid(path, e.to_string()))?;
         let mut tail = BackboneTail::of(net, first_block)?;
+        if let Some(k) = meta.get("neck_channels") {
+            let k: usize = k
+                .parse()
+                .ok()
+                .filter(|k| (1..=MAX_NECK_CHANNELS).contains(k))
+                .ok_or_else(|| {
+                    invalid(
+                        path,
+                        format!("metadata `neck_channels` `{k}`: expected 1..={MAX_NECK_CHANNELS}"),
+                    )
+                })?;
+            tail.neck = Some(tail.empty_neck(k));
+        }
         for c in tail.convs_mut() {
             let shape = [c.out_ch, c.in_ch / c.groups, c.kernel, c.kernel];
             c.weight = read_f32(&st, &format!("{}.weight", c.name), &shape, path)?;

@@ -53,6 +53,19 @@ pub struct ExportOptions {
     /// Convolutions applied after the head convolution, before pooling (trained layers in
     /// front of the heads). The pooled feature then has the last one's width.
     pub neck: Vec<Conv>,
+    /// How the final map becomes the feature vector.
+    pub pooling: Pooling,
+}
+
+/// How the final `[N, C, H, W]` map becomes the `[N, D]` feature.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Pooling {
+    /// Global average pooling, `D = C` (EfficientNet's own).
+    #[default]
+    Global,
+    /// Keep the spatial layout: flatten the map in `C, H, W` order, `D = C·H·W` (a trained
+    /// spatial reduction in front of the heads, after a narrow `neck`).
+    Flatten,
 }
 
 impl Default for ExportOptions {
@@ -63,6 +76,7 @@ impl Default for ExportOptions {
             logits: true,
             block_outputs: Vec::new(),
             neck: Vec::new(),
+            pooling: Pooling::Global,
         }
     }
 }
@@ -285,12 +299,20 @@ pub fn efficientnet_to_onnx(
         (x, hw) = g.conv(&x, c, hw, n)?;
         c = n.out_ch;
     }
-    let _ = hw;
-    g.node("GlobalAveragePool", "pool", &[&x], vec![]);
+    let pooled = match opts.pooling {
+        Pooling::Global => {
+            g.node("GlobalAveragePool", "pool", &[&x], vec![]);
+            "pool".to_string()
+        }
+        Pooling::Flatten => {
+            c *= hw.0 * hw.1;
+            x
+        }
+    };
     g.node(
         "Flatten",
         FEATURES_NAME,
-        &["pool"],
+        &[&pooled],
         vec![attr_int("axis", 1)],
     );
     let mut graph_outputs = vec![value_info(FEATURES_NAME, &[None, Some(c)])];

@@ -7,8 +7,8 @@
 //!
 //! - `--render-features` first renders the example's camera frames from the held-out registry
 //!   panorama and runs the backbone on them, writing `rendered-features.bin`, its provenance
-//!   `rendered-features.json` and a contact sheet `rendered-frames.jpg` (needs the backbone,
-//!   fetched on first use, and the registry panoramas of `.ci/fetch-panoramas`);
+//!   `rendered-features.json` and a contact sheet `rendered-frames.jpg` (needs the model's
+//!   backbone, fetched or written on first use, and the registry panoramas of `.ci/fetch-panoramas`);
 //! - then, always: `frames.bin`, `heads_f32.bin` and `expected-output.txt` from
 //!   `DIR/rendered-features.bin` and the model's int8 heads (default `models/default`), which
 //!   the firmware embeds as they are. This step needs neither backbone nor panorama.
@@ -16,12 +16,12 @@ use clap::Parser;
 use gravcal_host::atomic::write_atomic;
 use gravcal_host::backbone::assets::sha256_file;
 use gravcal_host::backbone::runtime::{Backbone, RuntimeOptions};
-use gravcal_host::cli_backbone::{BackboneArg, resolve_backbone};
+use gravcal_host::cli_backbone::{BackboneArg, resolve_model_backbone};
 use gravcal_host::firmware_assets::{
     PANORAMA_FILE, RENDER_HFOV_DEG, RENDER_SEED, RenderedFeatures, generate, render_camera,
     render_features,
 };
-use gravcal_host::model::default_model_dir;
+use gravcal_host::model::{Model, default_model_dir};
 use gravcal_host::panorama::{Panorama, registry_panorama_dir};
 use gravcal_host::render::{RenderSettings, write_jpeg};
 use std::io::Write;
@@ -61,7 +61,10 @@ fn render(args: &Args) -> Result<(), String> {
             .join(PANORAMA_FILE),
     };
     let pano = Panorama::load(&pano_path).map_err(|e| e.to_string())?;
-    let bb_path = resolve_backbone(&args.backbone).map_err(|e| e.to_string())?;
+    // The model's own backbone (its fine-tuned tail, if it has one), unless --backbone.
+    let model = Model::load(&args.model.clone().unwrap_or_else(default_model_dir))
+        .map_err(|e| e.to_string())?;
+    let bb_path = resolve_model_backbone(&args.backbone, &model).map_err(|e| e.to_string())?;
     let backbone =
         Backbone::load(&bb_path, RuntimeOptions::default()).map_err(|e| e.to_string())?;
     let (rendered, images) = render_features(&pano, &backbone).map_err(|e| e.to_string())?;
