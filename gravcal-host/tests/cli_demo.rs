@@ -100,6 +100,89 @@ fn demo_runs_end_to_end_and_predict_answers() {
         row.prior_err_deg
     );
     assert!(image::open(&overlay).is_ok());
+
+    // The test: on the rendered frames, with each prior corrupted by 60° (the truth
+    // turned about a horizontal axis), the output is closer to the truth than the prior it was
+    // given. Batch input: a folder of images and a CSV of priors.
+    let rgb = std::path::Path::new(&row.image)
+        .parent()
+        .unwrap()
+        .to_path_buf();
+    let mut rows = csv::Reader::from_reader(index.as_bytes());
+    let mut priors = String::from("image,gx,gy,gz,gt_x,gt_y,gt_z\n");
+    for r in rows.deserialize::<gravcal_host::dataset::FrameRow>() {
+        let r = r.unwrap();
+        let g = [r.gt_x, r.gt_y, r.gt_z];
+        // Axis g × up (or g × x when g is vertical), unit; Rodrigues for a perpendicular axis.
+        let mut a = [g[1], -g[0], 0.0];
+        if a[0].hypot(a[1]) < 1e-3 {
+            a = [0.0, g[2], -g[1]];
+        }
+        let n = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+        let a = [a[0] / n, a[1] / n, a[2] / n];
+        let c = [
+            a[1] * g[2] - a[2] * g[1],
+            a[2] * g[0] - a[0] * g[2],
+            a[0] * g[1] - a[1] * g[0],
+        ];
+        let (s60, c60) = 60f64.to_radians().sin_cos();
+        let p: Vec<f64> = (0..3).map(|i| g[i] * c60 + c[i] * s60).collect();
+        let name = std::path::Path::new(&r.image)
+            .file_name()
+            .unwrap()
+            .to_string_lossy()
+            .to_string();
+        priors.push_str(&format!(
+            "{name},{},{},{},{},{},{}\n",
+            p[0], p[1], p[2], g[0], g[1], g[2]
+        ));
+    }
+    let csv_path = out.path().join("corrupted-priors.csv");
+    std::fs::write(&csv_path, priors).unwrap();
+    let batch = gravcal()
+        .arg("predict")
+        .arg("--image")
+        .arg(&rgb)
+        .arg("--priors")
+        .arg(&csv_path)
+        .args(["--camera", &camera])
+        .output()
+        .unwrap();
+    assert!(
+        batch.status.success(),
+        "{}",
+        String::from_utf8_lossy(&batch.stderr)
+    );
+    let answers: Vec<serde_json::Value> = String::from_utf8_lossy(&batch.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(answers.len(), 12);
+    let (mut prior_sum, mut out_sum, mut closer) = (0.0, 0.0, 0);
+    for a in &answers {
+        let (pe, oe) = (
+            a["prior_error_deg"].as_f64().unwrap(),
+            a["output_error_deg"].as_f64().unwrap(),
+        );
+        assert!((pe - 60.0).abs() < 1e-3, "corrupted prior error {pe}");
+        prior_sum += pe;
+        out_sum += oe;
+        closer += usize::from(oe < pe - 0.1);
+    }
+    eprintln!(
+        "60°-corrupted priors: mean error {:.2}° → output {:.2}°, {closer}/12 frames closer",
+        prior_sum / 12.0,
+        out_sum / 12.0
+    );
+    assert!(
+        out_sum < prior_sum - 12.0 * 0.5,
+        "mean output error {:.2}°",
+        out_sum / 12.0
+    );
+    assert!(
+        closer * 2 >= answers.len(),
+        "only {closer}/12 frames closer"
+    );
     // Bad input: a prior of zeros is a clear error, not a panic.
     let bad = gravcal()
         .args(["predict", "--image", &row.image, "--prior=0,0,0"])
