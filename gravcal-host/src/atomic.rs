@@ -4,6 +4,37 @@
 use std::io::{self, Write};
 use std::path::Path;
 
+/// Name prefix and suffix of [`write_atomic`]'s temporary files.
+pub const TEMP_PREFIX: &str = ".gravcal-";
+pub const TEMP_SUFFIX: &str = ".tmp";
+
+/// Removes the temporary files that a killed [`write_atomic`] left under `dir` (recursively;
+/// only names `.gravcal-*.tmp`, which nothing but `write_atomic` makes). A process killed
+/// between creating and renaming its temporary file cannot remove it itself; a run that
+/// continues the output folder calls this first. Not for folders another process is writing.
+/// Returns how many were removed.
+pub fn remove_stale_temps(dir: &Path) -> io::Result<usize> {
+    let mut removed = 0;
+    let entries = match std::fs::read_dir(dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(0),
+        Err(e) => return Err(e),
+    };
+    for entry in entries {
+        let entry = entry?;
+        let ty = entry.file_type()?;
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        if ty.is_dir() {
+            removed += remove_stale_temps(&entry.path())?;
+        } else if ty.is_file() && name.starts_with(TEMP_PREFIX) && name.ends_with(TEMP_SUFFIX) {
+            std::fs::remove_file(entry.path())?;
+            removed += 1;
+        }
+    }
+    Ok(removed)
+}
+
 /// Writes a file atomically: `fill` writes into a temporary file in the target's directory,
 /// which is flushed, synced and renamed over `path` only if `fill` succeeds.
 pub fn write_atomic<E, F>(path: &Path, fill: F) -> Result<(), E>
@@ -16,8 +47,8 @@ where
         _ => std::path::PathBuf::from("."),
     };
     let mut tmp = tempfile::Builder::new()
-        .prefix(".gravcal-")
-        .suffix(".tmp")
+        .prefix(TEMP_PREFIX)
+        .suffix(TEMP_SUFFIX)
         .tempfile_in(&dir)?;
     {
         let mut w = io::BufWriter::new(tmp.as_file_mut());
@@ -135,6 +166,31 @@ mod tests {
         let mode = std::fs::metadata(&p).unwrap().permissions().mode() & 0o777;
         assert_eq!(mode, 0o666 & !umask(), "{mode:o}");
         assert!(mode & 0o044 != 0 || umask() & 0o044 == 0o044, "{mode:o}");
+    }
+
+    #[test]
+    fn stale_temporary_files_are_removed_and_nothing_else() {
+        let tmp = tempfile::tempdir().unwrap();
+        let sub = tmp.path().join("sessions/a");
+        std::fs::create_dir_all(&sub).unwrap();
+        for n in [
+            ".gravcal-x1.tmp",
+            "frames.csv",
+            ".gravcal-keep.csv",
+            "other.tmp",
+        ] {
+            std::fs::write(sub.join(n), b"x").unwrap();
+        }
+        std::fs::write(tmp.path().join(".gravcal-y2.tmp"), b"x").unwrap();
+        assert_eq!(remove_stale_temps(tmp.path()).unwrap(), 2);
+        let mut left: Vec<String> = std::fs::read_dir(&sub)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        left.sort();
+        assert_eq!(left, [".gravcal-keep.csv", "frames.csv", "other.tmp"]);
+        assert!(!tmp.path().join(".gravcal-y2.tmp").exists());
+        assert_eq!(remove_stale_temps(&tmp.path().join("missing")).unwrap(), 0);
     }
 
     #[test]

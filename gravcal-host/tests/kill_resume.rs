@@ -104,7 +104,13 @@ fn killed_dataset_build_resumes_to_the_uninterrupted_result() {
         kills >= 2,
         "only {kills} of 5 builds were still running when killed"
     );
+    // What a kill between creating and renaming a temporary file leaves (whether the kills
+    // above hit that moment depends on the machine's timing): the final run removes it.
+    let stale = out.join("sessions").join(".gravcal-killed.tmp");
+    std::fs::create_dir_all(stale.parent().unwrap()).unwrap();
+    std::fs::write(&stale, b"half-written").unwrap();
     assert!(build(&recs, &out, &backbone).status().unwrap().success());
+    assert!(!stale.exists(), "the stale temporary file is removed");
     let got = dataset_files(&out);
     let names = |v: &[(String, Vec<u8>)]| v.iter().map(|f| f.0.clone()).collect::<Vec<_>>();
     assert_eq!(names(&got), names(&expected), "same files, no leftovers");

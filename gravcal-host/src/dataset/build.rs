@@ -222,6 +222,9 @@ pub fn build(
     progress: &mut dyn FnMut(usize, usize, &str),
 ) -> Result<BuildReport, DatasetError> {
     let meta = meta_for(backbone, opts.dtype)?;
+    // Continuing a folder: a build killed mid-write left its temporary file behind; nothing
+    // reads it, but the folder should hold only the dataset.
+    crate::atomic::remove_stale_temps(&opts.out).map_err(|e| DatasetError::io(&opts.out, e))?;
     if opts.out.join("dataset.json").is_file() {
         let old = read_meta(&opts.out)?;
         if old != meta {
