@@ -77,7 +77,29 @@ pub fn run(args: &RunArgs) -> Result<Manifest, TrainError> {
     let ds = Dataset::open(&args.dataset, None)?;
     let mut cfg = args.config.clone();
     if let Some(dir) = &args.init {
-        cfg.init = Some(load_model_dir(dir)?.weights);
+        let loaded = load_model_dir(dir)?;
+        // A model with a fine-tuned backbone tail is adapted tail and all, from its own tail:
+        // its heads mean nothing on features of another backbone.
+        if let Some(name) = loaded
+            .manifest
+            .pointer("/backbone/tail")
+            .and_then(|v| v.as_str())
+        {
+            if ds.meta.feature_shape.len() != 3 {
+                return Err(TrainError::Config(format!(
+                    "--init {} fine-tuned the backbone tail: adapt it on a dataset of block \
+                     activations (gravcal dataset build --features-at N), not on `{}` features",
+                    dir.display(),
+                    ds.meta.feature_output
+                )));
+            }
+            let path = dir.join(name);
+            let bytes = std::fs::read(&path).map_err(|e| TrainError::io(&path, e))?;
+            let tail = BackboneTail::from_safetensors(&bytes, &pinned_lite0()?, &path)
+                .map_err(|e| TrainError::bad_file(&path, e.to_string()))?;
+            cfg.tail = Some(tail);
+        }
+        cfg.init = Some(loaded.weights);
     }
     if ds.meta.feature_shape.len() == 3 && cfg.tail.is_none() {
         cfg.tail = Some(pinned_tail(&ds)?);

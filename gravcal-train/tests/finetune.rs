@@ -144,5 +144,48 @@ fn short_finetune_writes_a_tail_the_host_runs() {
             e.contains("expects") && e.contains("onnx-path --model"),
             "{e}"
         );
+
+        // Group II adaptation (`--init`) starts from the model's own tail: with the tail's
+        // learning rate at 0 it comes out unchanged, while the heads move.
+        let adapted = dir.path().join(format!("adapted-{neck:?}"));
+        let m2 = run(&RunArgs {
+            out: adapted.clone(),
+            init: Some(out.clone()),
+            config: TrainConfig {
+                epochs: 1,
+                lr_backbone: 0.0,
+                finetune_frames: Some(16),
+                neck_channels: None,
+                ..args.config.clone()
+            },
+            ..args.clone()
+        })
+        .unwrap();
+        let bytes = std::fs::read(adapted.join(TAIL_FILE)).unwrap();
+        let again = BackboneTail::from_safetensors(&bytes, &net, &adapted.join(TAIL_FILE)).unwrap();
+        assert_eq!(again, tail, "the adapted model keeps its tail");
+        assert_eq!(m2.backbone.sha256, sha);
+        assert_eq!(m2.data.train_frames, 16);
     }
+    // A model on a fine-tuned tail cannot be adapted on pooled features.
+    let pooled = dir.path().join("pooled");
+    gravcal_train::synthetic::make_dataset(&pooled, 5, 8, 1280, 3).unwrap();
+    let e = run(&RunArgs {
+        dataset: pooled,
+        out: dir.path().join("refused"),
+        init: Some(dir.path().join("model-None")),
+        config: TrainConfig {
+            epochs: 1,
+            ..TrainConfig::default()
+        },
+        calibration_frames: usize::MAX,
+        command_line: "test".into(),
+        echo: false,
+    })
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("fine-tuned the backbone tail") && e.contains("--features-at"),
+        "{e}"
+    );
 }
