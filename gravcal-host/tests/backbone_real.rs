@@ -19,19 +19,6 @@ fn lite0() -> Option<EfficientNetLite> {
     Some(EfficientNetLite::lite0_from_checkpoint(&ckpt).expect("Lite0 weights"))
 }
 
-/// Deterministic input in the normalized range (seeded LCG).
-fn pseudo_random_input(n: usize, seed: u64) -> Vec<f32> {
-    let mut s = seed;
-    (0..n)
-        .map(|_| {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-        })
-        .collect()
-}
-
 #[test]
 fn checkpoint_folds_into_lite0() {
     let Some(net) = lite0() else { return };
@@ -76,7 +63,7 @@ fn onnx_features_match_direct_reference() {
     };
     let bb = Backbone::load_with_manifest(&onnx, manifest, RuntimeOptions::default()).unwrap();
     assert_eq!(bb.feature_dim(), 1280);
-    let input = pseudo_random_input(3 * 64 * 64, 42);
+    let input = common::pseudo_random_input(3 * 64 * 64, 42);
     let out = bb.run(&input).unwrap();
     let (feat_ref, logits_ref) = net.forward_reference(&input, 64, 64);
     let max_diff = |a: &[f32], b: &[f32]| {

@@ -45,18 +45,6 @@ fn perturbed_tail(net: &EfficientNetLite) -> BackboneTail {
     t
 }
 
-fn pseudo_random_input(n: usize, seed: u64) -> Vec<f32> {
-    let mut s = seed;
-    (0..n)
-        .map(|_| {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-        })
-        .collect()
-}
-
 /// Edits one tensor (name, data, shape) of a rewritten file; `false` drops it.
 type Edit = dyn Fn(&str, &mut Vec<f32>, &mut Vec<usize>) -> bool;
 
@@ -225,7 +213,7 @@ fn finetuned_graph_runs_the_tail_it_was_written_with() {
     )
     .unwrap();
     assert_eq!(block.feature_shape(), &[192, 7, 7]);
-    let input = pseudo_random_input(3 * 224 * 224, 3);
+    let input = common::pseudo_random_input(3 * 224 * 224, 3);
     let act = block.run(&input).unwrap().features.remove(0);
     let reference = tail.forward_reference(&Activation {
         data: act,

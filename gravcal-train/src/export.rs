@@ -356,11 +356,7 @@ pub fn read_safetensors(path: &Path) -> Result<HeadsWeights, TrainError> {
                 format!("tensor `{name}` is not f32"),
             ));
         }
-        let v: Vec<f32> = t
-            .data()
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect();
+        let v = gravcal_host::backbone::finetuned_tail::f32_from_le(t.data());
         if !v.iter().all(|x| x.is_finite()) {
             return Err(TrainError::bad_file(
                 path,

@@ -286,11 +286,7 @@ fn read_f32(
             ),
         ));
     }
-    let v: Vec<f32> = t
-        .data()
-        .chunks_exact(4)
-        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-        .collect();
+    let v = f32_from_le(t.data());
     if !v.iter().all(|x| x.is_finite()) {
         return Err(invalid(
             path,
@@ -298,4 +294,11 @@ fn read_f32(
         ));
     }
     Ok(v)
+}
+
+/// Little-endian f32 values of a tensor's bytes (a trailing partial value is ignored).
+pub fn f32_from_le(data: &[u8]) -> Vec<f32> {
+    data.chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect()
 }

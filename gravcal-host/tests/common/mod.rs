@@ -153,3 +153,16 @@ pub fn structured_panorama(dir: &Path) -> Panorama {
     .unwrap();
     Panorama::load(&path).unwrap()
 }
+
+/// Deterministic input in the normalized range (seeded LCG).
+pub fn pseudo_random_input(n: usize, seed: u64) -> Vec<f32> {
+    let mut s = seed;
+    (0..n)
+        .map(|_| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+        })
+        .collect()
+}
