@@ -209,3 +209,61 @@ impl Model {
         )?)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::heads_blob::HeadsWeights;
+    use gravcal_nostd::blob::Dims;
+
+    fn model(manifest: &str) -> Model {
+        let dims = Dims {
+            features: 8,
+            prior_hidden: 4,
+            corr_hidden: 4,
+            img_hidden: 4,
+        };
+        let w = HeadsWeights::synthetic(dims, 1, 0.1);
+        let f32_blob = w.to_f32_blob().unwrap();
+        let int8_blob = w.to_int8_blob(&[0.01; 6]).unwrap();
+        Model::from_bytes(Path::new("m"), manifest.as_bytes(), f32_blob, int8_blob).unwrap()
+    }
+
+    #[test]
+    fn backbone_tail_reference_is_checked() {
+        let sha = "ab".repeat(32);
+        assert!(model("{}").backbone_tail().unwrap().is_none());
+        let ok = model(&format!(
+            r#"{{"backbone": {{"sha256": "{}", "tail": "backbone_tail.safetensors"}}}}"#,
+            sha.to_uppercase()
+        ));
+        assert_eq!(
+            ok.backbone_tail().unwrap(),
+            Some((
+                Path::new("m").join("backbone_tail.safetensors"),
+                sha.clone()
+            ))
+        );
+        for (manifest, want) in [
+            (
+                format!(r#"{{"backbone": {{"sha256": "{sha}", "tail": "../x.safetensors"}}}}"#),
+                "a file name inside the model folder",
+            ),
+            (
+                format!(r#"{{"backbone": {{"sha256": "{sha}", "tail": 3}}}}"#),
+                "a file name inside the model folder",
+            ),
+            (
+                r#"{"backbone": {"tail": "t.safetensors"}}"#.to_string(),
+                "needs backbone.sha256",
+            ),
+            (
+                r#"{"backbone": {"sha256": "zz", "tail": "t.safetensors"}}"#.to_string(),
+                "needs backbone.sha256",
+            ),
+        ] {
+            let e = model(&manifest).backbone_tail().unwrap_err().to_string();
+            assert!(e.contains(want) && e.contains("manifest.json"), "{e}");
+        }
+    }
+}

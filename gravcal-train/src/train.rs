@@ -497,11 +497,11 @@ pub fn train(
                 epoch + 1
             )));
         }
-        if let (Some((acts, raw, t)), Some(s)) = (&tail_state, &standardization) {
+        if let Some((acts, raw, t)) = &tail_state {
             val_set = acts.pooled(&t.valid(), &raw[1], &plain);
-            s.apply(&mut val_set);
-        } else if let Some((acts, raw, t)) = &tail_state {
-            val_set = acts.pooled(&t.valid(), &raw[1], &plain);
+            if let Some(s) = &standardization {
+                s.apply(&mut val_set);
+            }
         }
         let raw = run_heads(&valid, &val_set, &plain, 256);
         let val_scores = score(&val_set, &raw, &GateCalibration::IDENTITY);
