@@ -23,7 +23,6 @@ use gravcal_host::backbone::assets::Assets;
 use gravcal_host::backbone::efficientnet::{Conv, EfficientNetLite};
 use gravcal_host::backbone::finetuned_tail::BackboneTail;
 use gravcal_host::backbone::onnx_writer::{efficientnet_to_onnx, encode};
-use gravcal_host::backbone::torch_checkpoint::Checkpoint;
 use gravcal_host::heads_blob::SplitMix64;
 
 /// A depthwise `k×k` convolution, stride 1, zero padding `k / 2`, channels-last.
@@ -245,11 +244,9 @@ pub fn tail_finite(t: &BackboneTail) -> bool {
 pub fn pinned_lite0() -> Result<EfficientNetLite, TrainError> {
     let backbone = |e: String| TrainError::Config(format!("pinned backbone: {e}"));
     let assets = Assets::from_env().map_err(|e| backbone(e.to_string()))?;
-    let pth = assets
-        .ensure_weights(&mut |m| eprintln!("{m}"))
-        .map_err(|e| backbone(e.to_string()))?;
-    let ckpt = Checkpoint::open(&pth).map_err(|e| backbone(e.to_string()))?;
-    EfficientNetLite::lite0_from_checkpoint(&ckpt).map_err(|e| backbone(e.to_string()))
+    assets
+        .pinned_lite0(&mut |m| eprintln!("{m}"))
+        .map_err(|e| backbone(e.to_string()))
 }
 
 /// The ONNX bytes of the pinned Lite0 with `tail` swapped in, exactly as

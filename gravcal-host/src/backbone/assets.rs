@@ -304,23 +304,17 @@ impl Assets {
         if onnx.exists() && Manifest::for_model(&onnx).is_ok_and(|m| m == manifest) {
             return Ok(onnx);
         }
-        let pth = self.ensure_weights(progress)?;
+        let net = self.pinned_lite0(progress)?;
         progress(&format!(
             "writing {} (features: the output of block {block})",
             onnx.display()
         ));
-        let ckpt = Checkpoint::open(&pth)?;
-        let net = EfficientNetLite::lite0_from_checkpoint(&ckpt)?;
-        if let Some(parent) = onnx.parent() {
-            std::fs::create_dir_all(parent).map_err(io_err(parent))?;
-        }
         let opts = ExportOptions {
             logits: false,
             block_outputs: vec![block],
             ..ExportOptions::default()
         };
-        write_efficientnet_onnx(&net, &opts, &onnx)?;
-        manifest.write_for(&onnx).map_err(io_err(&onnx))?;
+        write_graph(&net, &opts, &manifest, &onnx)?;
         Ok(onnx)
     }
 }
@@ -352,35 +346,63 @@ impl Assets {
         {
             return Ok(onnx);
         }
-        let pth = self.ensure_weights(progress)?;
+        let net = self.pinned_lite0(progress)?;
         progress(&format!(
             "writing {} (the pinned Lite0 with the tail of {})",
             onnx.display(),
             tail_file.display()
         ));
-        let ckpt = Checkpoint::open(&pth)?;
-        let net = EfficientNetLite::lite0_from_checkpoint(&ckpt)?;
         let bytes = std::fs::read(tail_file).map_err(io_err(tail_file))?;
         let tail = BackboneTail::from_safetensors(&bytes, &net, tail_file)?;
-        let net = tail.apply_to(&net)?;
-        if let Some(parent) = onnx.parent() {
-            std::fs::create_dir_all(parent).map_err(io_err(parent))?;
-        }
-        write_efficientnet_onnx(&net, &tail.export_options(), &onnx)?;
-        manifest.write_for(&onnx).map_err(io_err(&onnx))?;
+        write_graph(
+            &tail.apply_to(&net)?,
+            &tail.export_options(),
+            &manifest,
+            &onnx,
+        )?;
         verify_sha256(&onnx, sha256)?;
         Ok(onnx)
     }
 }
 
-/// Converts a Lite0 checkpoint to an ONNX file plus manifest.
-pub fn convert_lite0(pth: &Path, onnx: &Path) -> Result<(), AssetError> {
-    let ckpt = Checkpoint::open(pth)?;
-    let net = EfficientNetLite::lite0_from_checkpoint(&ckpt)?;
+impl Assets {
+    /// The pinned EfficientNet-Lite0, BatchNorm folded, from the checkpoint (downloaded and
+    /// sha256-checked by [`Assets::ensure_weights`]).
+    pub fn pinned_lite0(
+        &self,
+        progress: &mut dyn FnMut(&str),
+    ) -> Result<EfficientNetLite, AssetError> {
+        load_lite0(&self.ensure_weights(progress)?)
+    }
+}
+
+/// Lite0 from a checkpoint file, BatchNorm folded.
+fn load_lite0(pth: &Path) -> Result<EfficientNetLite, AssetError> {
+    Ok(EfficientNetLite::lite0_from_checkpoint(&Checkpoint::open(
+        pth,
+    )?)?)
+}
+
+/// Writes `net` as an ONNX graph at `onnx` (its folder made if needed) and `manifest` beside it.
+fn write_graph(
+    net: &EfficientNetLite,
+    opts: &ExportOptions,
+    manifest: &Manifest,
+    onnx: &Path,
+) -> Result<(), AssetError> {
     if let Some(parent) = onnx.parent() {
         std::fs::create_dir_all(parent).map_err(io_err(parent))?;
     }
-    write_efficientnet_onnx(&net, &ExportOptions::default(), onnx)?;
-    Manifest::lite0().write_for(onnx).map_err(io_err(onnx))?;
-    Ok(())
+    write_efficientnet_onnx(net, opts, onnx)?;
+    manifest.write_for(onnx).map_err(io_err(onnx))
+}
+
+/// Converts a Lite0 checkpoint to an ONNX file plus manifest.
+pub fn convert_lite0(pth: &Path, onnx: &Path) -> Result<(), AssetError> {
+    write_graph(
+        &load_lite0(pth)?,
+        &ExportOptions::default(),
+        &Manifest::lite0(),
+        onnx,
+    )
 }
