@@ -47,7 +47,7 @@ impl SplitMix64 {
 }
 
 /// The f32 weights of the six layers, in `gravcal_nostd::blob::LAYERS` order.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct HeadsWeights {
     /// Dimensions.
     pub dims: Dims,

@@ -35,6 +35,7 @@ pub mod dataset;
 pub mod eval_metrics;
 pub mod evaluate;
 pub mod figures;
+pub mod film_equalization;
 pub mod firmware_assets;
 #[doc(hidden)]
 pub mod fuzz_entry;

@@ -25,6 +25,7 @@ use gravcal_host::backbone::assets::sha256_bytes;
 use gravcal_host::backbone::finetuned_tail::TAIL_FILE;
 use gravcal_host::backbone::onnx_writer::FEATURES_NAME;
 use gravcal_host::dataset::DatasetMeta;
+use gravcal_host::film_equalization;
 use gravcal_host::heads_blob::{HeadsWeights, SplitMix64};
 use gravcal_nostd::blob::{Dims, HeadsBlob, LAYERS, LayerId, Precision};
 use gravcal_nostd::nalgebra::{Unit, Vector3};
@@ -38,7 +39,9 @@ pub const LAYER_NAMES: [&str; 6] = ["prior1", "prior2", "corr1", "corr2", "img1"
 /// The int8 scheme, as recorded in the manifest.
 pub const QUANTIZATION: &str = "symmetric int8, per-output-channel weight scales max|w|/127; \
     per-tensor activation scales per layer input, calibrated on a seeded subset of the train \
-    split through the f32 heads; int32 accumulation, f32 rescale + bias; ReLU, FiLM, tanh, \
+    split through the f32 heads; FiLM output and Corr1 columns cross-layer equalized first \
+    (c_j = (r_j / median r)^alpha, alpha chosen on the same training frames, \
+    gravcal_host::film_equalization); int32 accumulation, f32 rescale + bias; ReLU, FiLM, tanh, \
     sigmoid and normalization in f32 (gravcal_nostd::heads)";
 
 /// Folds `z = (f − μ)/σ` into blob-layout weights trained on `z`, so they read raw `f`:
@@ -240,8 +243,42 @@ pub struct QuantInfo {
     pub scheme: String,
     /// Calibration frames.
     pub calibration_frames: usize,
-    /// Activation scale per layer input, `LayerId` order.
+    /// Activation scale per layer input, `LayerId` order (of the equalized weights).
     pub activation_scales: [f32; 6],
+    /// The FiLM equalization applied before quantizing.
+    pub film_equalization: EqualizationInfo,
+}
+
+/// What `gravcal_host::film_equalization::choose` tried and kept.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct EqualizationInfo {
+    /// The chosen exponent `α` (0: none).
+    pub alpha: f32,
+    /// Every candidate with its `Corr1` input range and int8-vs-f32 difference on the
+    /// calibration (training) frames.
+    pub candidates: Vec<film_equalization::Candidate>,
+}
+
+/// The int8 blob of deployable weights `w`, calibrated on `samples` (training frames): FiLM
+/// equalization chosen, then activation scales; with what was chosen.
+pub fn quantize_int8(
+    w: &HeadsWeights,
+    samples: &[(gravcal_nostd::geometry::UnitVec3, Vec<f32>)],
+) -> Result<(Vec<u8>, QuantInfo), TrainError> {
+    let ch = film_equalization::choose(w, samples)?;
+    let blob = ch.weights.to_int8_blob(&ch.scales)?;
+    Ok((
+        blob,
+        QuantInfo {
+            scheme: QUANTIZATION.to_string(),
+            calibration_frames: samples.len(),
+            activation_scales: ch.scales,
+            film_equalization: EqualizationInfo {
+                alpha: ch.alpha,
+                candidates: ch.candidates,
+            },
+        },
+    ))
 }
 
 /// int8 against f32.
@@ -467,9 +504,8 @@ fn write_model_files(
         &outcome.calibration.chosen,
     );
     let samples = calibration_samples(raw_train, calibration_frames, cfg.seed);
-    let scales = w.calibrate(&samples)?;
     let fb = w.to_f32_blob()?;
-    let qb = w.to_int8_blob(&scales)?;
+    let (qb, quantization) = quantize_int8(&w, &samples)?;
     let parity = if raw_val.is_empty() {
         None
     } else {
@@ -515,11 +551,7 @@ fn write_model_files(
         command_line: command_line.to_string(),
         backbone,
         dims: w.dims.into(),
-        quantization: QuantInfo {
-            scheme: QUANTIZATION.to_string(),
-            calibration_frames: samples.len(),
-            activation_scales: scales,
-        },
+        quantization,
         standardization_folded: outcome.standardization.is_some(),
         gate_calibration: outcome.calibration.clone(),
         training: cfg.clone(),

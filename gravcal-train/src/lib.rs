@@ -18,6 +18,7 @@
 //! | [`export`] | model directory writer and loader |
 //! | [`plot`] | training curves PNG |
 //! | [`run`] | one CLI run end to end |
+//! | [`requantize`] | a trained model's int8 blob written again, without training |
 //! | [`synthetic`] | seeded synthetic datasets (tests, benchmark) |
 //! | [`error`] | typed errors |
 
@@ -34,6 +35,7 @@ pub mod metrics;
 pub mod model;
 pub mod plot;
 pub mod prior_mlp;
+pub mod requantize;
 pub mod run;
 pub mod synthetic;
 pub mod tensor_geometry;

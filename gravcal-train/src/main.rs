@@ -2,6 +2,7 @@
 //! directory (see `gravcal_train::export`).
 
 use clap::Parser;
+use gravcal_train::requantize::requantize;
 use gravcal_train::run::{DEFAULT_CALIBRATION_FRAMES, RunArgs, run};
 use gravcal_train::train::TrainConfig;
 use std::path::PathBuf;
@@ -58,6 +59,14 @@ struct Cli {
     /// every training frame).
     #[arg(long)]
     calibration_frames: Option<usize>,
+    /// Do not train: write the int8 blob of this trained model folder again with the current
+    /// quantization, calibrated on the train split of `--dataset` (pooled features of the
+    /// model's own backbone), into `--out` (may be the same folder).
+    #[arg(long, value_name = "MODEL_DIR", conflicts_with_all = [
+        "epochs", "batch", "lr_heads", "lr_backbone", "seed", "spatial_neck", "init",
+        "finetune_frames", "hidden", "no_standardize", "no_gate_calibration",
+    ])]
+    requantize: Option<PathBuf>,
 }
 
 fn parse_hidden(s: &str) -> Result<(usize, usize, usize), String> {
@@ -74,6 +83,32 @@ fn parse_hidden(s: &str) -> Result<(usize, usize, usize), String> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    let command_line = std::env::args().collect::<Vec<_>>().join(" ");
+    let calibration_frames = cli.calibration_frames.unwrap_or(DEFAULT_CALIBRATION_FRAMES);
+    if let Some(model) = &cli.requantize {
+        return match requantize(
+            model,
+            &cli.dataset,
+            &cli.out,
+            calibration_frames,
+            &command_line,
+        ) {
+            Ok(r) => {
+                let q = &r.manifest["quantization"];
+                eprintln!(
+                    "wrote {} (FiLM equalization alpha {}, int8 vs f32 on validation: {})",
+                    cli.out.display(),
+                    q["film_equalization"]["alpha"],
+                    r.manifest["int8_vs_f32"]
+                );
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("gravcal-train: {e}");
+                ExitCode::FAILURE
+            }
+        };
+    }
     let args = RunArgs {
         dataset: cli.dataset,
         out: cli.out.clone(),
@@ -93,8 +128,8 @@ fn main() -> ExitCode {
             tail: None,
             neck_channels: cli.spatial_neck,
         },
-        calibration_frames: cli.calibration_frames.unwrap_or(DEFAULT_CALIBRATION_FRAMES),
-        command_line: std::env::args().collect::<Vec<_>>().join(" "),
+        calibration_frames,
+        command_line,
         echo: true,
     };
     match run(&args) {

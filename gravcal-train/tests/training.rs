@@ -3,7 +3,10 @@
 
 use gravcal_host::dataset::{Dataset, Split};
 use gravcal_train::data::Frames;
-use gravcal_train::export::{calibration_samples, deployable_weights, int8_parity, load_model_dir};
+use gravcal_train::export::{
+    calibration_samples, deployable_weights, int8_parity, load_model_dir, quantize_int8,
+};
+use gravcal_train::requantize::requantize;
 use gravcal_train::run::{RunArgs, run};
 use gravcal_train::train::{TrainConfig, train};
 
@@ -56,11 +59,21 @@ fn int8_tracks_f32_on_a_trained_model() {
     let mut held = ds.split_indices(Split::Val);
     held.extend(ds.split_indices(Split::Test));
     let raw_held = Frames::from_dataset(&ds, &held).unwrap();
-    let scales = w
-        .calibrate(&calibration_samples(&raw_train, 512, 3))
-        .unwrap();
+    // The export's quantization: FiLM equalization chosen on training frames, then scales.
+    let (qb, q) = quantize_int8(&w, &calibration_samples(&raw_train, 512, 3)).unwrap();
     let fb = w.to_f32_blob().unwrap();
-    let qb = w.to_int8_blob(&scales).unwrap();
+    let none = q.film_equalization.candidates[0];
+    assert_eq!(none.alpha, 0.0);
+    assert!(q.film_equalization.candidates.iter().all(|c| {
+        c.int8_vs_f32.p99_deg
+            >= q.film_equalization
+                .candidates
+                .iter()
+                .find(|c| c.alpha == q.film_equalization.alpha)
+                .unwrap()
+                .int8_vs_f32
+                .p99_deg
+    }));
     let p = int8_parity(&fb, &qb, &calibration_samples(&raw_held, usize::MAX, 0)).unwrap();
     eprintln!("int8 vs f32 on {} held-out frames: {p:?}", p.n);
     assert!(p.n == raw_held.len());
@@ -130,6 +143,41 @@ fn a_run_writes_a_model_dir_that_loads_and_fine_tunes() {
     assert_eq!(m2.data.train_frames, 50);
     assert!(!m2.standardization_folded);
     load_model_dir(&ft).unwrap();
+
+    // Requantizing from the same dataset reproduces the export's int8 blob exactly.
+    let rq = dir.path().join("rq");
+    let r = requantize(&out, &data, &rq, 64, "gravcal-train --requantize test").unwrap();
+    assert_eq!(
+        r.int8_blob,
+        std::fs::read(out.join("heads_int8.gchd")).unwrap()
+    );
+    let rq_json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(rq.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(rq_json["quantization"], json["quantization"]);
+    assert_eq!(rq_json["int8_vs_f32"], json["int8_vs_f32"]);
+    assert_eq!(r.manifest["requantized"]["calibration_frames"], 64);
+    for f in [
+        "weights.safetensors",
+        "heads_f32.gchd",
+        "train_log.csv",
+        "curves.png",
+    ] {
+        assert_eq!(
+            std::fs::read(rq.join(f)).unwrap(),
+            std::fs::read(out.join(f)).unwrap(),
+            "{f} copied"
+        );
+    }
+    load_model_dir(&rq).unwrap();
+    // Features of another backbone are refused, naming the command that builds the right ones,
+    // and nothing is written.
+    let other = dir.path().join("other");
+    gravcal_train::synthetic::make_dataset(&other, 8, 30, 32, 4).unwrap();
+    let e = requantize(&out, &other, &dir.path().join("rq2"), 64, "x")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("gravcal dataset build --backbone"), "{e}");
+    assert!(!dir.path().join("rq2").exists());
 
     // Broken inputs: typed errors naming the file.
     std::fs::write(out.join("weights.safetensors"), b"junk").unwrap();
