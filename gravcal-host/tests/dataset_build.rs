@@ -37,6 +37,7 @@ fn options(recordings: &Path, out: &Path) -> BuildOptions {
         pose_frame: PoseFrame::Arkit,
         dtype: FeatureDtype::F16,
         mahony: MahonySettings::default(),
+        keep_splits: false,
     }
 }
 
@@ -140,6 +141,28 @@ fn simulate_build_summarize_resume() {
         assert_eq!(third.built, vec![first.clone()]);
         let rebuilt = Dataset::open(&ds, None).unwrap();
         assert_eq!(rebuilt.features, data.features, "rebuild is deterministic");
+
+        // Continuing with --keep-splits: every session keeps its split whatever `--split` says
+        // (it applies to new sessions only); without it the index follows `--split`.
+        let keep = BuildOptions {
+            split: SplitSpec::All(Split::Val),
+            keep_splits: true,
+            ..opts.clone()
+        };
+        build(&keep, &backbone, &mut |_, _, _| {}).unwrap();
+        let kept = Dataset::open(&ds, None).unwrap();
+        assert!(kept.rows.iter().all(|r| r.split == Some(Split::Train)));
+        build(
+            &BuildOptions {
+                keep_splits: false,
+                ..keep
+            },
+            &backbone,
+            &mut |_, _, _| {},
+        )
+        .unwrap();
+        let moved = Dataset::open(&ds, None).unwrap();
+        assert!(moved.rows.iter().all(|r| r.split == Some(Split::Val)));
     }
 }
 

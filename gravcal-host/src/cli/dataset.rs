@@ -42,6 +42,11 @@ pub struct BuildArgs {
     /// frame, instead of the pooled 1280-d feature: what fine-tuning blocks N+1.. starts from.
     #[arg(long, value_name = "N", conflicts_with = "backbone")]
     pub features_at: Option<usize>,
+    /// Continuing a dataset: keep the split of every session already in it (and of its
+    /// scene); only new sessions are split by `--split` (e.g. `--split train --keep-splits`
+    /// adds training scenes without moving a validation or test scene).
+    #[arg(long)]
+    pub keep_splits: bool,
     #[command(flatten)]
     pub backbone: BackboneArg,
 }
@@ -82,6 +87,7 @@ fn run_build(a: &BuildArgs) -> Result<(), String> {
             FeatureDtype::F16
         },
         mahony: MahonySettings::default(),
+        keep_splits: a.keep_splits,
     };
     let bar = indicatif::ProgressBar::new(0);
     bar.set_style(

@@ -123,6 +123,7 @@ pub fn run(a: &DemoArgs) -> Result<(), String> {
             pose_frame: PoseFrame::Arkit,
             dtype: FeatureDtype::F16,
             mahony: MahonySettings::default(),
+            keep_splits: false,
         },
         &backbone,
         &mut |_, _, _| {},

@@ -26,7 +26,8 @@ use serde::Serialize;
 
 use super::format::{
     DatasetError, DatasetMeta, FORMAT_VERSION, FeatureDtype, FrameRow, SplitSpec, assign_splits,
-    finished_session, list_sessions, read_meta, write_index, write_json, write_meta, write_session,
+    extend_splits, finished_session, list_sessions, read_index_splits, read_meta, write_index,
+    write_json, write_meta, write_session,
 };
 use crate::backbone::camera::Camera;
 use crate::backbone::image_input::load_rgb8;
@@ -52,6 +53,10 @@ pub struct BuildOptions {
     pub dtype: FeatureDtype,
     /// Mahony settings of the prior.
     pub mahony: MahonySettings,
+    /// Keep the split of every session already in the output's `index.csv` (and of their
+    /// scenes); only new sessions are assigned by `split` (see
+    /// [`super::format::extend_splits`]).
+    pub keep_splits: bool,
 }
 
 /// A recording that could not be used, and why.
@@ -240,6 +245,12 @@ pub fn build(
     } else {
         write_meta(&opts.out, &meta)?;
     }
+    // The splits to keep are read before anything is written (the index is rewritten last).
+    let kept = if opts.keep_splits {
+        read_index_splits(&opts.out)?
+    } else {
+        Default::default()
+    };
     let recordings = find_recordings(&opts.recordings)?;
     let mut report = BuildReport::default();
     let start = std::time::Instant::now();
@@ -272,12 +283,12 @@ pub fn build(
     report.backbone_s = start.elapsed().as_secs_f64();
     write_json(&opts.out.join("failed.json"), &report.failed)?;
     let sessions = list_sessions(&opts.out)?;
-    let splits = assign_splits(
-        &sessions,
-        &|s: &str| crate::panorama::scene_of(&crate::recording_sim::scene_of(s)),
-        opts.split,
-        opts.seed,
-    );
+    let scene = |s: &str| crate::panorama::scene_of(&crate::recording_sim::scene_of(s));
+    let splits = if opts.keep_splits {
+        extend_splits(&kept, &sessions, &scene, opts.split, opts.seed)
+    } else {
+        assign_splits(&sessions, &scene, opts.split, opts.seed)
+    };
     let rows = write_index(&opts.out, &meta, &splits)?;
     report.frames = rows.len();
     super::summary::write_summary(&opts.out, &rows)?;

@@ -527,6 +527,50 @@ pub fn assign_splits(
     out
 }
 
+/// The split of every session in a dataset's `index.csv`; empty when there is none yet.
+pub fn read_index_splits(dataset: &Path) -> Result<BTreeMap<String, Split>, DatasetError> {
+    let index = dataset.join("index.csv");
+    if !index.is_file() {
+        return Ok(BTreeMap::new());
+    }
+    let mut out = BTreeMap::new();
+    for r in read_rows(&index)? {
+        if let Some(s) = r.split {
+            out.insert(r.session, s);
+        }
+    }
+    Ok(out)
+}
+
+/// [`assign_splits`] that keeps the splits of `kept` sessions: a session already in `kept`
+/// keeps its split, a new session of a scene (group) that a kept session belongs to joins
+/// that split (a scene never spans two splits), and the remaining new sessions are assigned
+/// by `spec` and `seed` among themselves. This is how sessions are added to a dataset without
+/// moving a single existing one, e.g. new training scenes (`--split train --keep-splits`).
+pub fn extend_splits(
+    kept: &BTreeMap<String, Split>,
+    sessions: &[String],
+    group_of: &dyn Fn(&str) -> String,
+    spec: SplitSpec,
+    seed: u64,
+) -> BTreeMap<String, Split> {
+    let mut by_group: BTreeMap<String, Split> = BTreeMap::new();
+    for (s, &split) in kept {
+        by_group.entry(group_of(s)).or_insert(split);
+    }
+    let mut out = BTreeMap::new();
+    let mut new = Vec::new();
+    for s in sessions {
+        if let Some(&split) = kept.get(s).or_else(|| by_group.get(&group_of(s))) {
+            out.insert(s.clone(), split);
+        } else {
+            new.push(s.clone());
+        }
+    }
+    out.extend(assign_splits(&new, group_of, spec, seed));
+    out
+}
+
 /// Writes `index.csv`: every finished session's rows with their split. Returns the rows.
 pub fn write_index(
     dataset: &Path,
@@ -691,7 +735,36 @@ mod tests {
             }
             let val = Dataset::open(&root, Some(&[Split::Val])).unwrap();
             assert_eq!(val.rows.len(), 6);
+            assert_eq!(read_index_splits(&root).unwrap(), splits);
         }
+    }
+
+    #[test]
+    fn extending_keeps_every_split_and_new_sessions_of_known_scenes_join_them() {
+        let group = |s: &str| s.split('-').next().unwrap().to_string();
+        let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let old = names(&["a-1", "a-2", "b-1", "c-1", "d-1", "e-1"]);
+        let spec: SplitSpec = "0.34/0.33/0.33".parse().unwrap();
+        let kept = assign_splits(&old, &group, spec, 3);
+        let mut all = old.clone();
+        all.extend(names(&["a-3", "x-1", "y-1", "y-2"]));
+        let out = extend_splits(&kept, &all, &group, SplitSpec::All(Split::Train), 9);
+        for s in &old {
+            assert_eq!(out[s], kept[s], "{s} kept");
+        }
+        assert_eq!(
+            out["a-3"], kept["a-1"],
+            "a new session of a kept scene joins its split"
+        );
+        for s in ["x-1", "y-1", "y-2"] {
+            assert_eq!(out[s], Split::Train, "{s}");
+        }
+        assert_eq!(out.len(), all.len());
+        // Nothing kept: the same as a plain assignment.
+        assert_eq!(extend_splits(&BTreeMap::new(), &old, &group, spec, 3), kept);
+        // No index yet: nothing to keep.
+        let dir = tempfile::tempdir().unwrap();
+        assert!(read_index_splits(dir.path()).unwrap().is_empty());
     }
 
     #[test]
