@@ -232,10 +232,17 @@ pub const REGISTRY_PANORAMAS: &[RegistryPanorama] = &[
     reg("pmndrs_workshop.exr", PMNDRS, "pmndrs_workshop", None),
 ];
 
+/// Suffix of a mirrored panorama's name ([`Panorama::mirrored`]).
+pub const MIRROR_SUFFIX: &str = "~mirror";
+
 /// The scene of a panorama, from its [`Panorama::name`] (file stem): the registry table's
 /// scene for a registry file, else the stem without a Poly Haven resolution suffix (`_1k`,
-/// `_2k`, `_4k`, `_8k`). Files of one scene share a scene name, whichever their source.
+/// `_2k`, `_4k`, `_8k`). Files of one scene share a scene name, whichever their source; a
+/// mirrored panorama ([`MIRROR_SUFFIX`]) is the scene it mirrors.
 pub fn scene_of(name: &str) -> String {
+    if let Some(original) = name.strip_suffix(MIRROR_SUFFIX) {
+        return scene_of(original);
+    }
     if let Some(r) = REGISTRY_PANORAMAS
         .iter()
         .find(|r| r.file.strip_suffix(".exr") == Some(name))
@@ -392,6 +399,26 @@ impl Panorama {
             rgb,
             hdr,
         })
+    }
+
+    /// The world reflected in the vertical X-Z plane (longitude `λ → −λ`: the columns in
+    /// reverse order), named `<name>~mirror`. A label-exact augmentation: rendering it from
+    /// `M R S` (`M = diag(1, −1, 1)` in the world, `S = diag(−1, 1, 1)` in the camera) gives
+    /// the horizontal mirror image of the original rendered from `R`, with gravity in the camera
+    /// `S g`, its `x` negated; a simulated session in it is a physically consistent session of
+    /// a mirrored world (images, IMU and poses), so no label needs fixing by hand.
+    pub fn mirrored(&self) -> Panorama {
+        let mut rgb = Vec::with_capacity(self.rgb.len());
+        for row in self.rgb.chunks_exact(self.width) {
+            rgb.extend(row.iter().rev());
+        }
+        Panorama {
+            name: format!("{}{MIRROR_SUFFIX}", self.name),
+            width: self.width,
+            height: self.height,
+            rgb,
+            hdr: self.hdr,
+        }
     }
 
     /// Bilinear radiance in world direction `d` (unit, Z up); wraps in longitude.
@@ -704,6 +731,54 @@ mod tests {
         "pmndrs_sunset.exr",
         "pmndrs_venice.exr",
     ];
+
+    #[test]
+    fn a_mirrored_panorama_is_the_world_reflected_in_the_xz_plane() {
+        // An asymmetric pattern: R = longitude ramp, G = latitude ramp, B = a checker.
+        let (w, h) = (64usize, 32usize);
+        let rgb = (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                [
+                    x as f32 / w as f32,
+                    y as f32 / h as f32,
+                    ((x / 8 + y / 8) % 2) as f32,
+                ]
+            })
+            .collect();
+        let p = Panorama {
+            name: "scene_1k".into(),
+            width: w,
+            height: h,
+            rgb,
+            hdr: true,
+        };
+        let m = p.mirrored();
+        assert_eq!(m.name, "scene_1k~mirror");
+        assert_eq!(scene_of(&m.name), "scene");
+        // A session simulated in it (`gravcal simulate --mirror`) is a session of that scene.
+        assert_eq!(
+            scene_of(&crate::recording_sim::scene_of("scene_1k~mirror-s12")),
+            "scene"
+        );
+        assert_eq!(m.mirrored().rgb, p.rgb, "an involution");
+        let mut rng = gravcal_nostd::sim::SimRng::new(5, 1);
+        for _ in 0..500 {
+            let d = Vector3::new(
+                rng.uniform() - 0.5,
+                rng.uniform() - 0.5,
+                rng.uniform() - 0.5,
+            );
+            let Some(d) = d.try_normalize(1e-3) else {
+                continue;
+            };
+            let reflected = Vector3::new(d.x, -d.y, d.z);
+            let (a, b) = (m.sample(&d), p.sample(&reflected));
+            for k in 0..3 {
+                assert!((a[k] - b[k]).abs() < 1e-4, "{d:?}: {a:?} vs {b:?}");
+            }
+        }
+    }
 
     #[test]
     fn srgb_round_trips() {

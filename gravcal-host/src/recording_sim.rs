@@ -31,7 +31,7 @@ use gravcal_nostd::nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use gravcal_nostd::sim::{Profile, SensorModel, SimRng};
 
 use crate::backbone::camera::{Camera, Distortion};
-use crate::panorama::Panorama;
+use crate::panorama::{MIRROR_SUFFIX, Panorama};
 use crate::recording::euroc::{self, CameraYaml, PoseSample};
 use crate::recording::stray::{self, FrameOut};
 use crate::recording::{Format, PoseFrame};
@@ -150,6 +150,10 @@ pub struct RecordingSpec {
     /// Stray layout only: store the frames as `rgb.mp4` (HEVC, through ffmpeg) as the app
     /// does, instead of an `rgb/` folder of JPEGs.
     pub video: bool,
+    /// Simulate in the mirrored world of each panorama ([`Panorama::mirrored`]): the
+    /// horizontal-mirror augmentation. Sessions are named `<stem>~mirror-s<seed>` and belong to
+    /// the scene of `<stem>` (one split with the unmirrored sessions).
+    pub mirror: bool,
 }
 
 impl Default for RecordingSpec {
@@ -165,6 +169,7 @@ impl Default for RecordingSpec {
             duration_s: None,
             supersample: 2,
             video: false,
+            mirror: false,
         }
     }
 }
@@ -503,12 +508,14 @@ pub fn simulate_recordings(
             let stem = path
                 .file_stem()
                 .map_or_else(|| "scene".into(), |n| n.to_string_lossy().into_owned());
-            let name = format!("{stem}-s{s}");
+            let mirror = if spec.mirror { MIRROR_SUFFIX } else { "" };
+            let name = format!("{stem}{mirror}-s{s}");
             let root = out.join(&name);
             let result = if is_finished(&root, spec.format) {
                 Ok(None)
             } else {
                 Panorama::load(path)
+                    .map(|p| if spec.mirror { p.mirrored() } else { p })
                     .map_err(|e| e.to_string())
                     .and_then(|pano| {
                         simulate_recording(&pano, &root, s, spec).map_err(|e| e.to_string())

@@ -156,6 +156,10 @@ pub struct SimulateArgs {
     /// app does, instead of an `rgb/` folder of JPEGs.
     #[arg(long)]
     pub video: bool,
+    /// Simulate in the horizontally mirrored world of each panorama (label-exact mirror
+    /// augmentation; sessions `<panorama>~mirror-s<seed>`, same scene as the panorama).
+    #[arg(long)]
+    pub mirror: bool,
 }
 
 /// Recording layouts.
@@ -197,6 +201,7 @@ pub fn run_simulate(args: &SimulateArgs) -> Result<(), String> {
         duration_s: args.duration,
         supersample: args.supersample,
         video: args.video,
+        mirror: args.mirror,
     };
     let bar = indicatif::ProgressBar::new(args.sessions as u64);
     bar.set_style(
