@@ -105,8 +105,8 @@ pub fn equalize(w: &HeadsWeights, c: &[f32]) -> HeadsWeights {
     w
 }
 
-/// Mean and P99 angular difference (degrees) of the fused estimate between two blobs on
-/// `samples` (frames where either fails are skipped), and the number compared.
+/// Mean and P99 angular difference (degrees) of the fused estimate and mean `|Δτ|` between two
+/// blobs on `samples` (frames where either fails are skipped), and the number compared.
 pub fn blob_difference(
     a: &[u8],
     b: &[u8],
@@ -115,12 +115,14 @@ pub fn blob_difference(
     let (ba, bb) = (HeadsBlob::parse(a)?, HeadsBlob::parse(b)?);
     let mut s = scratch();
     let mut d: Vec<f64> = Vec::with_capacity(samples.len());
+    let mut dtau = 0.0f64;
     for (g, f) in samples {
         if let (Ok(x), Ok(y)) = (
             estimate(&ba, g, Features::F32(f), &mut s),
             estimate(&bb, g, Features::F32(f), &mut s),
         ) {
             d.push(angle_deg(&x.g_cam, &y.g_cam) as f64);
+            dtau += (x.tau - y.tau).abs() as f64;
         }
     }
     d.sort_by(f64::total_cmp);
@@ -128,6 +130,11 @@ pub fn blob_difference(
         n: d.len(),
         mean_deg: crate::stats::ErrorStats::of(&d).mean,
         p99_deg: crate::stats::percentile_sorted(&d, 99.0),
+        mean_abs_dtau: if d.is_empty() {
+            0.0
+        } else {
+            dtau / d.len() as f64
+        },
     })
 }
 
@@ -140,6 +147,8 @@ pub struct Difference {
     pub mean_deg: f64,
     /// 99th percentile, degrees.
     pub p99_deg: f64,
+    /// Mean `|Δτ|`.
+    pub mean_abs_dtau: f64,
 }
 
 /// One candidate `α` tried by [`choose`].

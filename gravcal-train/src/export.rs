@@ -281,18 +281,9 @@ pub fn quantize_int8(
     ))
 }
 
-/// int8 against f32.
-#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
-pub struct Int8Parity {
-    /// Frames compared.
-    pub n: usize,
-    /// Mean angular difference of the fused estimate, degrees.
-    pub mean_deg: f64,
-    /// P99.
-    pub p99_deg: f64,
-    /// Mean |Δτ|.
-    pub mean_abs_dtau: f64,
-}
+/// int8 against f32: frames compared, mean and P99 angular difference of the fused estimate
+/// (degrees), mean |Δτ|.
+pub type Int8Parity = film_equalization::Difference;
 
 /// Blob sizes.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
@@ -309,34 +300,9 @@ pub fn int8_parity(
     int8_blob: &[u8],
     samples: &[(gravcal_nostd::geometry::UnitVec3, Vec<f32>)],
 ) -> Result<Int8Parity, TrainError> {
-    use gravcal_nostd::fusion::estimate;
-    use gravcal_nostd::geometry::angle_deg;
-    use gravcal_nostd::heads::{Features, Scratch};
-    let parse = |b| HeadsBlob::parse(b).map_err(|e| TrainError::Config(format!("blob: {e:?}")));
-    let (bf, bq) = (parse(f32_blob)?, parse(int8_blob)?);
-    let mut s = Box::new(Scratch::<
-        { gravcal_nostd::blob::MAX_FEATURES },
-        { gravcal_nostd::blob::MAX_HIDDEN },
-    >::new());
-    let (mut d, mut dt) = (Vec::new(), Vec::new());
-    for (g, f) in samples {
-        let (Ok(a), Ok(b)) = (
-            estimate(&bf, g, Features::F32(f), &mut s),
-            estimate(&bq, g, Features::F32(f), &mut s),
-        ) else {
-            continue;
-        };
-        d.push(angle_deg(&a.g_cam, &b.g_cam) as f64);
-        dt.push((a.tau - b.tau).abs() as f64);
-    }
-    let mut sorted = d.clone();
-    sorted.sort_by(f64::total_cmp);
-    Ok(Int8Parity {
-        n: d.len(),
-        mean_deg: crate::metrics::mean(&d),
-        p99_deg: gravcal_host::stats::percentile_sorted(&sorted, 99.0),
-        mean_abs_dtau: crate::metrics::mean(&dt),
-    })
+    Ok(film_equalization::blob_difference(
+        f32_blob, int8_blob, samples,
+    )?)
 }
 
 fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
