@@ -232,6 +232,30 @@ pub const REGISTRY_PANORAMAS: &[RegistryPanorama] = &[
     reg("pmndrs_workshop.exr", PMNDRS, "pmndrs_workshop", None),
 ];
 
+/// The registry panoramas whose scenes `models/default` trained on, beside the shared ones: the
+/// registry scenes that are not a copy of a shared scene, except the seven kept unseen for the
+/// demo, the firmware example and the cross-dataset runs (blender_city, _courtyard, _forest,
+/// _interior, _night, _studio and pmndrs_esplanade).
+pub const DEFAULT_MODEL_TRAINING_REGISTRY: &[&str] = &[
+    "blender_sunrise.exr",
+    "pmndrs_sunrise.exr",
+    "pmndrs_lab.exr",
+    "pmndrs_sky.exr",
+    "pmndrs_sunset.exr",
+    "pmndrs_venice.exr",
+    "pmndrs_workshop.exr",
+];
+
+/// Whether `models/default` saw the scene of a registry panorama file in training (a copy of
+/// a shared scene, or one of [`DEFAULT_MODEL_TRAINING_REGISTRY`]); `None` for a file that is
+/// not a registry panorama.
+pub fn default_model_trained_on(file: &str) -> Option<bool> {
+    REGISTRY_PANORAMAS
+        .iter()
+        .find(|r| r.file == file)
+        .map(|r| r.duplicate_of_shared.is_some() || DEFAULT_MODEL_TRAINING_REGISTRY.contains(&file))
+}
+
 /// Suffix of a mirrored panorama's name ([`Panorama::mirrored`]).
 pub const MIRROR_SUFFIX: &str = "~mirror";
 
@@ -731,6 +755,32 @@ mod tests {
         "pmndrs_sunset.exr",
         "pmndrs_venice.exr",
     ];
+
+    #[test]
+    fn seven_registry_scenes_stay_unseen_by_the_default_model() {
+        let unseen: Vec<&str> = REGISTRY_PANORAMAS
+            .iter()
+            .map(|r| r.file)
+            .filter(|f| default_model_trained_on(f) == Some(false))
+            .collect();
+        assert_eq!(
+            unseen,
+            [
+                "blender_city.exr",
+                "blender_courtyard.exr",
+                "blender_forest.exr",
+                "blender_interior.exr",
+                "blender_night.exr",
+                "blender_studio.exr",
+                "pmndrs_esplanade.exr"
+            ]
+        );
+        assert_eq!(default_model_trained_on("pmndrs_lab.exr"), Some(true));
+        assert_eq!(default_model_trained_on("nope.exr"), None);
+        for f in DEFAULT_MODEL_TRAINING_REGISTRY {
+            assert!(REGISTRY_PANORAMAS.iter().any(|r| r.file == *f), "{f}");
+        }
+    }
 
     #[test]
     fn a_mirrored_panorama_is_the_world_reflected_in_the_xz_plane() {

@@ -15,7 +15,8 @@ use gravcal_host::evaluate::evaluate;
 use gravcal_host::model::{Model, default_model_dir};
 use gravcal_host::overlay::write_overlay;
 use gravcal_host::panorama::{
-    FETCH_PANORAMAS_SCRIPT, Panorama, REGISTRY_PANORAMAS, registry_panorama_dir,
+    FETCH_PANORAMAS_SCRIPT, Panorama, REGISTRY_PANORAMAS, default_model_trained_on,
+    registry_panorama_dir,
 };
 use gravcal_host::predict::predict_features;
 use gravcal_host::recording::{Format, PoseFrame};
@@ -26,8 +27,8 @@ use gravcal_nostd::mahony::MahonySettings;
 /// `gravcal demo`.
 #[derive(Args, Debug)]
 pub struct DemoArgs {
-    /// Registry panorama of the held-out scene (a file of `gravcal assets panoramas` that is
-    /// not a copy of a shared scene).
+    /// Registry panorama of the held-out scene (a file of `gravcal assets panoramas` whose
+    /// scene the default model did not train on).
     #[arg(long, default_value = "blender_courtyard.exr")]
     pub panorama: String,
     /// Frames of the simulated recording.
@@ -54,6 +55,13 @@ fn registry_panorama(file: &str) -> Result<PathBuf, String> {
     if let Some(dup) = entry.duplicate_of_shared {
         return Err(format!(
             "--panorama {file} is the shared scene {dup}, which the default model trained on"
+        ));
+    }
+    if default_model_trained_on(file) == Some(true) {
+        return Err(format!(
+            "--panorama {file}: the default model trained on this scene; pick one it never saw \
+             (blender_city, _courtyard, _forest, _interior, _night, _studio or \
+             pmndrs_esplanade .exr)"
         ));
     }
     let dir = registry_panorama_dir().map_err(|e| e.to_string())?;
