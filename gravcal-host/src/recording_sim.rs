@@ -154,7 +154,15 @@ pub struct RecordingSpec {
     /// horizontal-mirror augmentation. Sessions are named `<stem>~mirror-s<seed>` and belong to
     /// the scene of `<stem>` (one split with the unmirrored sessions).
     pub mirror: bool,
+    /// Colour augmentation: each frame's red and blue channels scaled by `2^u` relative to
+    /// green, `u` uniform in ±[`COLOUR_JITTER_STOPS`] (a white-balance error or colour cast),
+    /// drawn from a random stream of its own, so the session (motion, IMU, exposure, noise)
+    /// is the one rendered without it.
+    pub colour_jitter: bool,
 }
+
+/// Largest white-balance error of [`RecordingSpec::colour_jitter`], in stops (±0.35: ±27 %).
+pub const COLOUR_JITTER_STOPS: f64 = 0.35;
 
 impl Default for RecordingSpec {
     fn default() -> Self {
@@ -170,6 +178,7 @@ impl Default for RecordingSpec {
             supersample: 2,
             video: false,
             mirror: false,
+            colour_jitter: false,
         }
     }
 }
@@ -347,8 +356,17 @@ pub fn simulate_recording(
         (Format::Euroc, _) => root.join("mav0/cam0/data"),
     };
     std::fs::create_dir_all(&img_dir).map_err(io(&img_dir))?;
+    let mut colour_rng = SimRng::new(seed, STREAM_RECORDING ^ 2);
     for (i, &k) in picks.iter().enumerate() {
         let f = &session.frames[k];
+        let colour_gain = if spec.colour_jitter {
+            let mut stops =
+                || 2f64.powf(colour_rng.range(-COLOUR_JITTER_STOPS, COLOUR_JITTER_STOPS)) as f32;
+            let (r, b) = (stops(), stops());
+            [r, 1.0, b]
+        } else {
+            [1.0; 3]
+        };
         let settings = RenderSettings {
             supersample: spec.supersample,
             blur_steps: 4,
@@ -356,6 +374,7 @@ pub fn simulate_recording(
             exposure_gain: 2f64.powf(rng.range(-1.0, 1.0)) as f32,
             shot_gain: rng.range(1e-4, 1e-3) as f32,
             read_noise: rng.range(1e-3, 4e-3) as f32,
+            colour_gain,
         };
         let img = render(
             pano,

@@ -32,6 +32,9 @@ pub struct RenderSettings {
     pub shot_gain: f32,
     /// Read noise, standard deviation in [0, 1] units.
     pub read_noise: f32,
+    /// Per-channel gain on the linear radiance before tone mapping (white balance / colour
+    /// cast; `[1, 1, 1]` renders the panorama's colours).
+    pub colour_gain: [f32; 3],
 }
 
 impl Default for RenderSettings {
@@ -43,6 +46,7 @@ impl Default for RenderSettings {
             exposure_gain: 1.0,
             shot_gain: 2e-4,
             read_noise: 2e-3,
+            colour_gain: [1.0; 3],
         }
     }
 }
@@ -127,8 +131,10 @@ pub fn render(
             }
         }
         let inv = if n > 0 { 1.0 / n as f32 } else { 0.0 };
+        let mut k = 0;
         px.0 = acc.map(|c| {
-            let x = c * inv * exposure;
+            let x = c * inv * exposure * settings.colour_gain[k];
+            k += 1;
             // Filmic shoulder (keeps highlights from clipping hard), then the sRGB curve.
             let toned = linear_to_srgb((x * (1.0 + x / 16.0)) / (1.0 + x));
             let sigma = (settings.shot_gain * toned.max(0.0)

@@ -160,6 +160,10 @@ pub struct SimulateArgs {
     /// augmentation; sessions `<panorama>~mirror-s<seed>`, same scene as the panorama).
     #[arg(long)]
     pub mirror: bool,
+    /// Colour augmentation: a random white-balance error per frame (red and blue within ±0.35
+    /// stops of green), from its own random stream (the session is otherwise unchanged).
+    #[arg(long)]
+    pub colour_jitter: bool,
 }
 
 /// Recording layouts.
@@ -202,6 +206,7 @@ pub fn run_simulate(args: &SimulateArgs) -> Result<(), String> {
         supersample: args.supersample,
         video: args.video,
         mirror: args.mirror,
+        colour_jitter: args.colour_jitter,
     };
     let bar = indicatif::ProgressBar::new(args.sessions as u64);
     bar.set_style(
