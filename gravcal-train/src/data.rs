@@ -130,6 +130,22 @@ impl Frames {
         s.len()
     }
 
+    /// Distinct scenes, sorted: each session's panorama named as the dataset builder groups
+    /// splits (`gravcal_host::panorama::scene_of`; mirrored sessions count as their scene),
+    /// with `(mirrored)` appended where mirrored sessions of the scene are among the frames.
+    pub fn scenes(&self) -> Vec<String> {
+        use gravcal_host::panorama::{MIRROR_SUFFIX, scene_of};
+        let mut scenes = std::collections::BTreeMap::<String, bool>::new();
+        for s in &self.session {
+            let rec = gravcal_host::recording_sim::scene_of(s);
+            *scenes.entry(scene_of(&rec)).or_default() |= rec.ends_with(MIRROR_SUFFIX);
+        }
+        scenes
+            .into_iter()
+            .map(|(s, m)| if m { format!("{s} (mirrored)") } else { s })
+            .collect()
+    }
+
     /// The frames `idx` as tensors on `device`.
     pub fn batch(&self, idx: &[usize], device: &Device) -> Batch {
         let b = idx.len();

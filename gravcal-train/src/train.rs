@@ -246,6 +246,12 @@ pub struct DataSummary {
     pub test_frames: usize,
     /// Test sessions.
     pub test_sessions: usize,
+    /// Scenes of the training split (`Frames::scenes`: mirrored ones marked).
+    pub train_scenes: Vec<String>,
+    /// Scenes of the validation split.
+    pub val_scenes: Vec<String>,
+    /// Scenes of the test split.
+    pub test_scenes: Vec<String>,
 }
 
 /// Peak resident set size of this process in MiB (`VmHWM` of `/proc/self/status`; 0 where
@@ -373,6 +379,9 @@ pub fn train(
         val_sessions: val_set.sessions(),
         test_frames: test_set.len(),
         test_sessions: test_set.sessions(),
+        train_scenes: train_set.scenes(),
+        val_scenes: val_set.scenes(),
+        test_scenes: test_set.scenes(),
     };
     if val_set.is_empty() {
         writeln!(

@@ -122,6 +122,18 @@ fn a_run_writes_a_model_dir_that_loads_and_fine_tunes() {
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("manifest.json")).unwrap()).unwrap();
     assert_eq!(json["backbone"]["id"], "synthetic");
+    // The scenes of each split are recorded, and no scene is in two splits.
+    let scenes =
+        |k: &str| -> Vec<String> { serde_json::from_value(json["data"][k].clone()).unwrap() };
+    let (tr, va, te) = (
+        scenes("train_scenes"),
+        scenes("val_scenes"),
+        scenes("test_scenes"),
+    );
+    assert!(!tr.is_empty() && !va.is_empty(), "{:?}", json["data"]);
+    for s in &tr {
+        assert!(!va.contains(s) && !te.contains(s), "{s} in two splits");
+    }
     assert_eq!(json["dims"]["features"], 48);
     assert_eq!(
         json["validation"]["by_prior_error"]
