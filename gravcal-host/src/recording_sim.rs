@@ -311,6 +311,13 @@ pub fn simulate_recording(
     spec: &RecordingSpec,
 ) -> Result<SimulatedRecording, RecordingSimError> {
     let mut cfg = spec.check()?;
+    let mirrored;
+    let pano = if spec.mirror {
+        mirrored = pano.mirrored();
+        &mirrored
+    } else {
+        pano
+    };
     let preset = spec.preset.session(seed);
     cfg = SessionConfig {
         seed,
@@ -534,7 +541,6 @@ pub fn simulate_recordings(
                 Ok(None)
             } else {
                 Panorama::load(path)
-                    .map(|p| if spec.mirror { p.mirrored() } else { p })
                     .map_err(|e| e.to_string())
                     .and_then(|pano| {
                         simulate_recording(&pano, &root, s, spec).map_err(|e| e.to_string())
