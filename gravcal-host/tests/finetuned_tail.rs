@@ -280,3 +280,77 @@ fn finetuned_graph_runs_the_tail_it_was_written_with() {
     let d = max_diff(&got, &reference);
     assert!(d < 1e-4, "{d}");
 }
+
+#[test]
+fn f16_delta_file_is_half_the_size_and_reads_back_the_rounded_tail() {
+    let Some(net) = lite0() else { return };
+    let tail = perturbed_tail(&net);
+    let path = std::path::Path::new("tail.safetensors");
+    let f32_bytes = tail.to_safetensors().unwrap();
+    let bytes = tail.to_safetensors_f16_delta(&net).unwrap();
+    assert!(
+        bytes.len() * 2 < f32_bytes.len() + 4096,
+        "{} vs {}",
+        bytes.len(),
+        f32_bytes.len()
+    );
+    let rounded = tail.rounded_f16_delta(&net).unwrap();
+    let back = BackboneTail::from_safetensors(&bytes, &net, path).unwrap();
+    assert_eq!(back, rounded, "the reader gives exactly the rounded tail");
+    assert_ne!(back, tail, "f16 rounding is visible");
+    // Each weight moves by at most half an f16 ulp of its difference to the checkpoint (an
+    // absolute 3e-8 where the difference is subnormal in f16, plus the f32 rounding of the
+    // sum), far less than the fine-tuning moved it.
+    let base = BackboneTail::of(&net, 15).unwrap();
+    let (mut worst, mut moved) = (0.0f32, 0.0f32);
+    for ((t, r), b) in tail.convs().iter().zip(back.convs()).zip(base.convs()) {
+        for ((x, y), z) in t.weight.iter().zip(&r.weight).zip(&b.weight) {
+            let d = (x - z).abs();
+            assert!(
+                (x - y).abs() <= d * 4.9e-4 + x.abs() * 1.2e-7 + 3e-8,
+                "{x} {y} {z}"
+            );
+            worst = worst.max((x - y).abs());
+            moved = moved.max(d);
+        }
+    }
+    assert!(worst < moved * 1e-3, "{worst} vs {moved}");
+    // Writing the rounded tail again is lossless (the rounding is idempotent).
+    assert_eq!(rounded.rounded_f16_delta(&net).unwrap(), rounded);
+    // The unchanged checkpoint tail is all zero differences and reads back exactly.
+    let zero = base.to_safetensors_f16_delta(&net).unwrap();
+    assert_eq!(
+        BackboneTail::from_safetensors(&zero, &net, path).unwrap(),
+        base
+    );
+    // A neck (not in the checkpoint) is stored as its difference to zero.
+    let mut necked = tail.clone();
+    let mut n = necked.empty_neck(4);
+    n.weight
+        .iter_mut()
+        .enumerate()
+        .for_each(|(i, w)| *w = (i % 7) as f32 * 0.01);
+    necked.neck = Some(n);
+    let b = necked.to_safetensors_f16_delta(&net).unwrap();
+    assert_eq!(
+        BackboneTail::from_safetensors(&b, &net, path).unwrap(),
+        necked.rounded_f16_delta(&net).unwrap()
+    );
+    // A difference beyond f16's range is refused when writing, not stored as infinity.
+    let mut huge = tail.clone();
+    huge.head.weight[3] = 1e6;
+    let e = huge.to_safetensors_f16_delta(&net).unwrap_err().to_string();
+    assert!(e.contains("_conv_head") && e.contains("f16"), "{e}");
+    // An f16 file whose tensors are F32 (or the other way round) is refused by dtype.
+    let mut meta_swapped = f32_bytes.clone();
+    let needle = b"gravcal-backbone-tail-1";
+    let at = meta_swapped
+        .windows(needle.len())
+        .position(|w| w == needle)
+        .unwrap();
+    meta_swapped[at + needle.len() - 1] = b'2';
+    let e = BackboneTail::from_safetensors(&meta_swapped, &net, path)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("expected F16"), "{e}");
+}

@@ -3,13 +3,24 @@
 //! MBConv blocks and the 1×1 head convolution", section 5).
 //!
 //! A model folder that carries one ships only these weights (`backbone_tail.safetensors`,
-//! BatchNorm folded, f32), not a whole backbone: the full graph is the pinned checkpoint with
+//! BatchNorm folded), not a whole backbone: the full graph is the pinned checkpoint with
 //! the tail swapped in, written by [`crate::backbone::onnx_writer`] into the cache on first use
 //! ([`crate::backbone::assets::Assets::ensure_finetuned_backbone`]) and checked against the
 //! sha256 the model's manifest pins. Tensor names are the checkpoint's layer names
 //! (`_blocks.15._expand_conv.weight`, `_conv_head.bias`, ...), shapes as in [`Conv`]; the
 //! safetensors metadata holds `format`, `first_block` and, for a tail with a spatial neck,
 //! `neck_channels`.
+//!
+//! Two encodings, told apart by `format`:
+//! - [`TAIL_FORMAT`] (`gravcal-backbone-tail-1`): every tensor F32, the weights themselves.
+//! - [`TAIL_FORMAT_F16_DELTA`] (`gravcal-backbone-tail-2`, what the trainer writes): every
+//!   tensor F16, the **difference to the pinned checkpoint's tail** (BatchNorm folded; a neck,
+//!   which the checkpoint lacks, differs from zero). The reader adds the differences to the
+//!   checkpoint in f32: `w = base + f32(f16(w_trained − base))`. Fine-tuning moves weights by
+//!   a small fraction of their size, so the f16 rounding of the difference (relative 2⁻¹¹ of
+//!   the difference) is far below the f32 rounding of a weight's training noise, at half the
+//!   bytes (2.0 MB instead of 4.1 MB for block 15 + the head convolution). The trainer
+//!   evaluates and pins exactly the rounded tail ([`BackboneTail::rounded_f16_delta`]).
 //!
 //! The optional **spatial neck** (beyond the paper; the trainer issue's "trainable spatial
 //! reduction of the pre-pool map"): a 1×1 convolution `1280 → K` with ReLU6 after the head
@@ -34,8 +45,10 @@ pub const MAX_NECK_CHANNELS: usize = 64;
 
 /// File name of the tail in a model folder.
 pub const TAIL_FILE: &str = "backbone_tail.safetensors";
-/// `format` metadata value of this layout.
+/// `format` metadata value of the f32 layout.
 pub const TAIL_FORMAT: &str = "gravcal-backbone-tail-1";
+/// `format` metadata value of the f16-difference layout (see the module docs).
+pub const TAIL_FORMAT_F16_DELTA: &str = "gravcal-backbone-tail-2";
 
 /// Why a tail could not be read or used.
 #[derive(Debug, thiserror::Error)]
@@ -188,18 +201,109 @@ impl BackboneTail {
         Ok(out)
     }
 
-    /// The safetensors bytes (f32, little-endian).
+    /// The safetensors bytes, f32 ([`TAIL_FORMAT`]).
     pub fn to_safetensors(&self) -> Result<Vec<u8>, TailError> {
+        self.serialize(TAIL_FORMAT, Dtype::F32, |_, v| {
+            v.iter().flat_map(|x| x.to_le_bytes()).collect()
+        })
+    }
+
+    /// The safetensors bytes as f16 differences to the tail of `net`, the pinned checkpoint
+    /// ([`TAIL_FORMAT_F16_DELTA`]). Reading them back onto `net` gives
+    /// [`BackboneTail::rounded_f16_delta`], not `self` exactly.
+    pub fn to_safetensors_f16_delta(&self, net: &EfficientNetLite) -> Result<Vec<u8>, TailError> {
+        let base = self.base_in(net)?;
+        for (i, c) in self.convs().into_iter().enumerate() {
+            let values = c.weight.iter().chain(&c.bias);
+            if values
+                .zip(base.conv_values(i))
+                .any(|(x, b)| !half::f16::from_f32(x - b).is_finite())
+            {
+                return Err(invalid(
+                    Path::new(&c.name),
+                    format!(
+                        "layer `{}` differs from the checkpoint by more than f16 holds",
+                        c.name
+                    ),
+                ));
+            }
+        }
+        self.serialize(TAIL_FORMAT_F16_DELTA, Dtype::F16, |i, v| {
+            let b = base.conv_values(i);
+            v.iter()
+                .zip(b)
+                .flat_map(|(x, b)| half::f16::from_f32(x - b).to_le_bytes())
+                .collect()
+        })
+    }
+
+    /// What [`BackboneTail::to_safetensors_f16_delta`] stores, read back: every weight `w` as
+    /// `base + f32(f16(w − base))` with `base` the same weight of `net`'s tail.
+    pub fn rounded_f16_delta(&self, net: &EfficientNetLite) -> Result<Self, TailError> {
+        let base = self.base_in(net)?;
+        let mut out = self.clone();
+        for (i, c) in out.convs_mut().into_iter().enumerate() {
+            let (bw, bb) = base.conv_pair(i);
+            for (v, b) in c.weight.iter_mut().zip(bw).chain(c.bias.iter_mut().zip(bb)) {
+                *v = b + half::f16::from_f32(*v - b).to_f32();
+            }
+        }
+        Ok(out)
+    }
+
+    /// The tail of `net` with this tail's structure (and a zero neck where this has one),
+    /// checked to match layer by layer.
+    fn base_in(&self, net: &EfficientNetLite) -> Result<Self, TailError> {
+        let mut base = BackboneTail::of(net, self.first_block)?;
+        if let Some(n) = &self.neck {
+            base.neck = Some(base.empty_neck(n.out_ch));
+        }
+        for (a, b) in base.convs().iter().zip(self.convs()) {
+            if a.name != b.name || a.weight.len() != b.weight.len() || a.bias.len() != b.bias.len()
+            {
+                return Err(invalid(
+                    Path::new(&b.name),
+                    format!(
+                        "layer `{}` does not match the backbone's `{}`",
+                        b.name, a.name
+                    ),
+                ));
+            }
+        }
+        Ok(base)
+    }
+
+    /// Weights then bias of conv `i` (in [`BackboneTail::convs`] order), as one sequence.
+    fn conv_values(&self, i: usize) -> impl Iterator<Item = f32> + '_ {
+        let (w, b) = self.conv_pair(i);
+        w.iter().chain(b).copied()
+    }
+
+    fn conv_pair(&self, i: usize) -> (&[f32], &[f32]) {
+        let c = self.convs()[i];
+        (&c.weight, &c.bias)
+    }
+
+    /// Writes every conv's weight and bias as tensors; `encode(i, values)` gives the bytes of
+    /// conv `i`'s weights followed by its bias, in `dtype`.
+    fn serialize(
+        &self,
+        format: &str,
+        dtype: Dtype,
+        encode: impl Fn(usize, &[f32]) -> Vec<u8>,
+    ) -> Result<Vec<u8>, TailError> {
+        let width = dtype.bitsize() / 8;
         let mut bufs: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
-        for c in self.convs() {
+        for (i, c) in self.convs().into_iter().enumerate() {
             let shape = vec![c.out_ch, c.in_ch / c.groups, c.kernel, c.kernel];
-            let w = c.weight.iter().flat_map(|v| v.to_le_bytes()).collect();
-            let b = c.bias.iter().flat_map(|v| v.to_le_bytes()).collect();
-            bufs.push((format!("{}.weight", c.name), shape, w));
+            let values: Vec<f32> = c.weight.iter().chain(&c.bias).copied().collect();
+            let mut bytes = encode(i, &values);
+            let b = bytes.split_off(c.weight.len() * width);
+            bufs.push((format!("{}.weight", c.name), shape, bytes));
             bufs.push((format!("{}.bias", c.name), vec![c.out_ch], b));
         }
         let mut meta_entries = vec![
-            ("format".to_string(), TAIL_FORMAT.to_string()),
+            ("format".to_string(), format.to_string()),
             ("first_block".to_string(), self.first_block.to_string()),
         ];
         if let Some(n) = &self.neck {
@@ -207,7 +311,7 @@ impl BackboneTail {
         }
         let mut views = Vec::new();
         for (name, shape, bytes) in &bufs {
-            let v = TensorView::new(Dtype::F32, shape.clone(), bytes)
+            let v = TensorView::new(dtype, shape.clone(), bytes)
                 .map_err(|e| invalid(Path::new(name), e.to_string()))?;
             views.push((name.as_str(), v));
         }
@@ -216,9 +320,10 @@ impl BackboneTail {
             .map_err(|e| invalid(Path::new("tail"), e.to_string()))
     }
 
-    /// Reads a tail written by [`BackboneTail::to_safetensors`] onto the layer structure of
-    /// `net` (names, shapes, strides, activations come from `net`; the file must hold every
-    /// weight of the tail, finite, with the right shape). `path` names the file in errors.
+    /// Reads a tail written by [`BackboneTail::to_safetensors`] or
+    /// [`BackboneTail::to_safetensors_f16_delta`] onto the layer structure of `net` (names,
+    /// shapes, strides, activations come from `net`; the file must hold every weight of the
+    /// tail, finite, with the right shape and dtype). `path` names the file in errors.
     pub fn from_safetensors(
         bytes: &[u8],
         net: &EfficientNetLite,
@@ -227,12 +332,18 @@ impl BackboneTail {
         let (_, meta) =
             SafeTensors::read_metadata(bytes).map_err(|e| invalid(path, e.to_string()))?;
         let meta = meta.metadata().clone().unwrap_or_default();
-        if meta.get("format").map(String::as_str) != Some(TAIL_FORMAT) {
-            return Err(invalid(
-                path,
-                format!("metadata `format` is not `{TAIL_FORMAT}`"),
-            ));
-        }
+        let delta = match meta.get("format").map(String::as_str) {
+            Some(TAIL_FORMAT) => false,
+            Some(TAIL_FORMAT_F16_DELTA) => true,
+            _ => {
+                return Err(invalid(
+                    path,
+                    format!(
+                        "metadata `format` is not `{TAIL_FORMAT}` or `{TAIL_FORMAT_F16_DELTA}`"
+                    ),
+                ));
+            }
+        };
         let first_block: usize = meta
             .get("first_block")
             .and_then(|s| s.parse().ok())
@@ -252,10 +363,17 @@ impl BackboneTail {
                 })?;
             tail.neck = Some(tail.empty_neck(k));
         }
+        let dtype = if delta { Dtype::F16 } else { Dtype::F32 };
         for c in tail.convs_mut() {
             let shape = [c.out_ch, c.in_ch / c.groups, c.kernel, c.kernel];
-            c.weight = read_f32(&st, &format!("{}.weight", c.name), &shape, path)?;
-            c.bias = read_f32(&st, &format!("{}.bias", c.name), &[c.out_ch], path)?;
+            let w = read_tensor(&st, &format!("{}.weight", c.name), &shape, dtype, path)?;
+            let b = read_tensor(&st, &format!("{}.bias", c.name), &[c.out_ch], dtype, path)?;
+            if delta {
+                c.weight.iter_mut().zip(w).for_each(|(v, d)| *v += d);
+                c.bias.iter_mut().zip(b).for_each(|(v, d)| *v += d);
+            } else {
+                (c.weight, c.bias) = (w, b);
+            }
         }
         if st.len() != 2 * tail.convs().len() {
             return Err(invalid(
@@ -267,27 +385,36 @@ impl BackboneTail {
     }
 }
 
-fn read_f32(
+/// The values of tensor `name`, which must have `shape` and `dtype` (F32 or F16) and be finite.
+fn read_tensor(
     st: &SafeTensors<'_>,
     name: &str,
     shape: &[usize],
+    dtype: Dtype,
     path: &Path,
 ) -> Result<Vec<f32>, TailError> {
     let t = st
         .tensor(name)
         .map_err(|_| invalid(path, format!("tensor `{name}` is missing")))?;
-    if t.dtype() != Dtype::F32 || t.shape() != shape {
+    if t.dtype() != dtype || t.shape() != shape {
         return Err(invalid(
             path,
             format!(
-                "tensor `{name}` is {:?} {:?}, expected F32 {shape:?}",
+                "tensor `{name}` is {:?} {:?}, expected {dtype:?} {shape:?}",
                 t.dtype(),
                 t.shape()
             ),
         ));
     }
-    let v = f32_from_le(t.data());
-    if !v.iter().all(|x| x.is_finite()) {
+    let v = if dtype == Dtype::F16 {
+        t.data()
+            .chunks_exact(2)
+            .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32())
+            .collect()
+    } else {
+        f32_from_le(t.data())
+    };
+    if !v.iter().all(|x: &f32| x.is_finite()) {
         return Err(invalid(
             path,
             format!("tensor `{name}` has non-finite values"),
