@@ -10,7 +10,7 @@
 //! int8 path, the parser and the firmware can be tested before trained heads exist.
 
 use gravcal_nostd::blob::writer::{self, LayerF32, WriteError};
-use gravcal_nostd::blob::{Dims, HeadsBlob, LAYERS, Precision, QMAX};
+use gravcal_nostd::blob::{Dims, HeadsBlob, LAYERS, LayerId, Precision, QMAX};
 use gravcal_nostd::geometry::UnitVec3;
 use gravcal_nostd::heads::{self, Features, HeadsError, Scratch};
 use gravcal_nostd::nalgebra::{Unit, Vector3};
@@ -45,6 +45,14 @@ impl SplitMix64 {
         }
     }
 }
+
+/// Tensor-name stem of each layer in `weights.safetensors`, in `LayerId` order.
+pub const LAYER_NAMES: [&str; 6] = ["prior1", "prior2", "corr1", "corr2", "img1", "img2"];
+
+/// Why a `weights.safetensors` file could not be read or written.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct WeightsFileError(pub String);
 
 /// The f32 weights of the six layers, in `gravcal_nostd::blob::LAYERS` order.
 #[derive(Clone, Debug, PartialEq)]
@@ -142,6 +150,106 @@ impl HeadsWeights {
         let mut out = vec![0u8; self.dims.blob_len(Precision::Int8)];
         writer::write_int8(&self.dims, &self.layers(), input_scales, &mut out)?;
         Ok(out)
+    }
+}
+
+impl HeadsWeights {
+    /// `weights.safetensors` bytes: F32 `<layer>.weight` `[N, K]` (row-major, `y = W x + b`)
+    /// and `<layer>.bias` `[N]` for each layer of [`LAYER_NAMES`].
+    pub fn to_safetensors(&self) -> Result<Vec<u8>, WeightsFileError> {
+        let err = |e: safetensors::SafeTensorError| WeightsFileError(e.to_string());
+        let le = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+        let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = LAYERS
+            .iter()
+            .enumerate()
+            .flat_map(|(i, &id)| {
+                let (k, n) = self.dims.shape(id);
+                [
+                    (
+                        format!("{}.weight", LAYER_NAMES[i]),
+                        le(&self.weights[i]),
+                        vec![n, k],
+                    ),
+                    (
+                        format!("{}.bias", LAYER_NAMES[i]),
+                        le(&self.bias[i]),
+                        vec![n],
+                    ),
+                ]
+            })
+            .collect();
+        let views = bytes
+            .iter()
+            .map(|(name, b, shape)| {
+                safetensors::tensor::TensorView::new(safetensors::Dtype::F32, shape.clone(), b)
+                    .map(|v| (name.clone(), v))
+                    .map_err(err)
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let meta = std::collections::HashMap::from([(
+            "layout".to_string(),
+            "gravcal heads, LayerId order; weight [N, K] row-major, y = W x + b; reads raw features"
+                .to_string(),
+        )]);
+        safetensors::serialize(views, Some(meta)).map_err(err)
+    }
+
+    /// Reads [`HeadsWeights::to_safetensors`] bytes: every tensor present, F32, finite, with
+    /// shapes that fit one [`Dims`].
+    pub fn from_safetensors(bytes: &[u8]) -> Result<Self, WeightsFileError> {
+        let bad = |m: String| WeightsFileError(m);
+        let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| bad(e.to_string()))?;
+        let get = |name: &str| -> Result<(Vec<usize>, Vec<f32>), WeightsFileError> {
+            let t = st
+                .tensor(name)
+                .map_err(|e| bad(format!("tensor `{name}`: {e}")))?;
+            if t.dtype() != safetensors::Dtype::F32 {
+                return Err(bad(format!("tensor `{name}` is not f32")));
+            }
+            let v = crate::backbone::finetuned_tail::f32_from_le(t.data());
+            if !v.iter().all(|x| x.is_finite()) {
+                return Err(bad(format!("tensor `{name}` has non-finite values")));
+            }
+            Ok((t.shape().to_vec(), v))
+        };
+        let mut weights: [Vec<f32>; 6] = Default::default();
+        let mut bias: [Vec<f32>; 6] = Default::default();
+        let mut shapes = [(0usize, 0usize); 6];
+        for i in 0..6 {
+            let (ws, wv) = get(&format!("{}.weight", LAYER_NAMES[i]))?;
+            let (bs, bv) = get(&format!("{}.bias", LAYER_NAMES[i]))?;
+            let (&[n, k], &[nb]) = (ws.as_slice(), bs.as_slice()) else {
+                return Err(bad(format!("layer {}: bad rank", LAYER_NAMES[i])));
+            };
+            if nb != n {
+                return Err(bad(format!(
+                    "layer {}: {nb} biases for {n} rows",
+                    LAYER_NAMES[i]
+                )));
+            }
+            shapes[i] = (k, n);
+            weights[i] = wv;
+            bias[i] = bv;
+        }
+        let dims = Dims {
+            features: shapes[LayerId::Corr1 as usize].0,
+            prior_hidden: shapes[LayerId::Prior1 as usize].1,
+            corr_hidden: shapes[LayerId::Corr1 as usize].1,
+            img_hidden: shapes[LayerId::Img1 as usize].1,
+        };
+        for (i, &id) in LAYERS.iter().enumerate() {
+            if dims.shape(id) != shapes[i] {
+                return Err(bad(format!(
+                    "layer {}: shape {:?} does not fit dims {dims:?}",
+                    LAYER_NAMES[i], shapes[i]
+                )));
+            }
+        }
+        Ok(HeadsWeights {
+            dims,
+            weights,
+            bias,
+        })
     }
 }
 

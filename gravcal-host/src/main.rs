@@ -30,6 +30,9 @@ enum Command {
     Predict(cli::predict::PredictArgs),
     /// Table 1, tilt bins and gate diagnostics of a model on a dataset split.
     Eval(cli::eval::EvalArgs),
+    /// A model folder's heads as GCHD blobs for firmware (`include_bytes!`).
+    #[command(subcommand)]
+    Model(cli::model::ModelCommand),
     /// Datasets: recordings → labels, priors and cached backbone features.
     #[command(subcommand)]
     Dataset(cli::dataset::DatasetCommand),
@@ -53,6 +56,7 @@ fn main() -> std::process::ExitCode {
         Command::SimulateImu(a) => cli::simulate::run(&a),
         Command::Simulate(a) => cli::simulate::run_simulate(&a),
         Command::Dataset(c) => cli::dataset::run(&c),
+        Command::Model(c) => cli::model::run(&c),
         Command::Predict(a) => cli::predict::run(&a),
         Command::Eval(a) => cli::eval::run(&a),
         // The backbone commands print their error chain themselves and exit non-zero.

@@ -1,17 +1,24 @@
 //! A trained GravCal model on the host: the heads of a `MODEL_DIR` (as `gravcal-train`
 //! writes it) evaluated by the no_std core, in f32 or int8, behind the backbone.
 //!
-//! `MODEL_DIR` holds `manifest.json`, `heads_f32.gchd` and `heads_int8.gchd` (GCHD blobs, see
-//! `gravcal_nostd::blob`), and `weights.safetensors` (the trainer's float weights, not needed
-//! for inference). The shipped default is `models/default` in the repository.
+//! `MODEL_DIR` holds `manifest.json`, `weights.safetensors` (the f32 weights of the heads) and
+//! `heads_int8.gchd` (the int8 GCHD blob, see `gravcal_nostd::blob`), and, for a model that
+//! fine-tuned the backbone, its tail (see [`Model::backbone_tail`]). The f32 GCHD blob the
+//! no_std core evaluates is written from `weights.safetensors` on load (the same bytes the
+//! trainer's export writes: [`HeadsWeights::to_f32_blob`]); folders written before
+//! `weights.safetensors` was the only f32 copy may instead carry `heads_f32.gchd`, read as
+//! it is. The shipped default is `models/default` in the repository.
 use std::path::{Path, PathBuf};
 
+use crate::heads_blob::HeadsWeights;
 use gravcal_nostd::blob::{HeadsBlob, MAX_FEATURES, MAX_HIDDEN};
 use gravcal_nostd::fusion::{Fused, FusionError, estimate};
 use gravcal_nostd::heads::{Features, Scratch};
 use gravcal_nostd::nalgebra::{Unit, Vector3};
 
-/// File name of the f32 heads blob.
+/// File name of the f32 weights of the heads (safetensors).
+pub const WEIGHTS: &str = "weights.safetensors";
+/// File name of an f32 heads blob, read where a folder has no [`WEIGHTS`].
 pub const HEADS_F32: &str = "heads_f32.gchd";
 /// File name of the int8 heads blob.
 pub const HEADS_INT8: &str = "heads_int8.gchd";
@@ -77,12 +84,31 @@ fn read(path: &Path) -> Result<Vec<u8>, ModelError> {
 }
 
 impl Model {
-    /// Loads and validates `dir` (both blobs parse, agree on dimensions, manifest is JSON).
+    /// Loads and validates `dir` (the weights and the int8 blob parse and agree on
+    /// dimensions, the manifest is JSON).
     pub fn load(dir: &Path) -> Result<Self, ModelError> {
         let manifest = read(&dir.join(MANIFEST))?;
-        let f32_blob = read(&dir.join(HEADS_F32))?;
+        let f32_blob = Self::f32_blob_of(dir)?;
         let int8_blob = read(&dir.join(HEADS_INT8))?;
         Self::from_bytes(dir, &manifest, f32_blob, int8_blob)
+    }
+
+    /// The f32 blob of `dir`: written from [`WEIGHTS`], or [`HEADS_F32`] in a folder without
+    /// it.
+    fn f32_blob_of(dir: &Path) -> Result<Vec<u8>, ModelError> {
+        let path = dir.join(WEIGHTS);
+        let legacy = dir.join(HEADS_F32);
+        if !path.exists() && legacy.exists() {
+            return read(&legacy);
+        }
+        let invalid = |message: String| ModelError::Invalid {
+            path: path.clone(),
+            message,
+        };
+        HeadsWeights::from_safetensors(&read(&path)?)
+            .map_err(|e| invalid(e.to_string()))?
+            .to_f32_blob()
+            .map_err(|e| invalid(e.to_string()))
     }
 
     /// [`Model::load`] on the files' bytes; `dir` names the folder in errors.
@@ -106,7 +132,7 @@ impl Model {
                     message: format!("{e}"),
                 })
         };
-        let d32 = parse(&f32_blob, HEADS_F32)?;
+        let d32 = parse(&f32_blob, WEIGHTS)?;
         let d8 = parse(&int8_blob, HEADS_INT8)?;
         if d32 != d8 {
             return Err(ModelError::Invalid {
@@ -173,12 +199,21 @@ impl Model {
         path.map_err(|e| ModelError::Backbone(Box::new(e)))
     }
 
+    /// The GCHD bytes of a precision (what `gravcal model blob` writes for firmware).
+    pub fn blob_bytes(&self, int8: bool) -> &[u8] {
+        if int8 {
+            &self.int8_blob
+        } else {
+            &self.f32_blob
+        }
+    }
+
     /// The blob of a precision.
     pub fn blob(&self, int8: bool) -> Result<HeadsBlob<'_>, ModelError> {
         let (bytes, name) = if int8 {
             (&self.int8_blob, HEADS_INT8)
         } else {
-            (&self.f32_blob, HEADS_F32)
+            (&self.f32_blob, WEIGHTS)
         };
         // Validated in `load`; parsing again is a cheap pass over bytes we own.
         HeadsBlob::parse(bytes).map_err(|e| ModelError::Invalid {
@@ -227,6 +262,49 @@ mod tests {
         let f32_blob = w.to_f32_blob().unwrap();
         let int8_blob = w.to_int8_blob(&[0.01; 6]).unwrap();
         Model::from_bytes(Path::new("m"), manifest.as_bytes(), f32_blob, int8_blob).unwrap()
+    }
+
+    #[test]
+    fn f32_blob_is_written_from_the_weights_or_read_from_an_older_folder() {
+        let dims = Dims {
+            features: 8,
+            prior_hidden: 4,
+            corr_hidden: 4,
+            img_hidden: 4,
+        };
+        let w = HeadsWeights::synthetic(dims, 2, 0.1);
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path();
+        std::fs::write(p.join(MANIFEST), "{}").unwrap();
+        std::fs::write(p.join(HEADS_INT8), w.to_int8_blob(&[0.01; 6]).unwrap()).unwrap();
+        std::fs::write(p.join(WEIGHTS), w.to_safetensors().unwrap()).unwrap();
+        let m = Model::load(p).unwrap();
+        assert_eq!(m.blob_bytes(false), w.to_f32_blob().unwrap().as_slice());
+        assert_eq!(
+            HeadsWeights::from_safetensors(&w.to_safetensors().unwrap()).unwrap(),
+            w
+        );
+        // A folder of an older trainer: heads_f32.gchd without weights.safetensors.
+        std::fs::remove_file(p.join(WEIGHTS)).unwrap();
+        let other = HeadsWeights::synthetic(dims, 3, 0.1).to_f32_blob().unwrap();
+        std::fs::write(p.join(HEADS_F32), &other).unwrap();
+        assert_eq!(Model::load(p).unwrap().blob_bytes(false), other.as_slice());
+        // Neither: the error names the weights file.
+        std::fs::remove_file(p.join(HEADS_F32)).unwrap();
+        let e = Model::load(p).unwrap_err().to_string();
+        assert!(e.contains(WEIGHTS), "{e}");
+        // Weights of other dimensions than the int8 blob's are refused.
+        let small = HeadsWeights::synthetic(
+            Dims {
+                features: 6,
+                ..dims
+            },
+            2,
+            0.1,
+        );
+        std::fs::write(p.join(WEIGHTS), small.to_safetensors().unwrap()).unwrap();
+        let e = Model::load(p).unwrap_err().to_string();
+        assert!(e.contains("differ"), "{e}");
     }
 
     #[test]

@@ -2,11 +2,13 @@
 //!
 //! ```text
 //! MODEL_DIR/
-//!   weights.safetensors   float weights of the six layers, exactly those of heads_f32.gchd:
-//!                         `<layer>.weight` [N, K] (row-major, y = W x + b) and `<layer>.bias`
-//!                         [N], layer ∈ prior1, prior2, corr1, corr2, img1, img2 (LayerId order)
-//!   heads_f32.gchd        GCHD v1 blob, f32 (gravcal-nostd)
+//!   weights.safetensors   float weights of the six layers: `<layer>.weight` [N, K] (row-major,
+//!                         y = W x + b) and `<layer>.bias` [N], layer ∈ prior1, prior2, corr1,
+//!                         corr2, img1, img2 (LayerId order); the host writes the f32 GCHD blob
+//!                         from them on load (`HeadsWeights::to_f32_blob`, `gravcal model blob`)
 //!   heads_int8.gchd       GCHD v1 blob, int8 (see QUANTIZATION)
+//!   backbone_tail.safetensors  the fine-tuned tail, f16 differences to the checkpoint (when
+//!                         the dataset held block activations)
 //!   manifest.json         Manifest
 //!   train_log.csv         EpochLog per epoch
 //!   train.log             the trainer's log
@@ -27,14 +29,12 @@ use gravcal_host::backbone::onnx_writer::FEATURES_NAME;
 use gravcal_host::dataset::DatasetMeta;
 use gravcal_host::film_equalization;
 use gravcal_host::heads_blob::{HeadsWeights, SplitMix64};
-use gravcal_nostd::blob::{Dims, HeadsBlob, LAYERS, LayerId, Precision};
+use gravcal_nostd::blob::{Dims, HeadsBlob, LayerId, Precision};
 use gravcal_nostd::nalgebra::{Unit, Vector3};
-use safetensors::{Dtype, SafeTensors, tensor::TensorView};
 use std::io::Write;
 use std::path::Path;
 
-/// Tensor-name stem of each layer in `weights.safetensors`, in `LayerId` order.
-pub const LAYER_NAMES: [&str; 6] = ["prior1", "prior2", "corr1", "corr2", "img1", "img2"];
+pub use gravcal_host::heads_blob::LAYER_NAMES;
 
 /// The int8 scheme, as recorded in the manifest.
 pub const QUANTIZATION: &str = "symmetric int8, per-output-channel weight scales max|w|/127; \
@@ -311,107 +311,14 @@ fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
 
 /// `weights.safetensors` bytes of blob-layout weights.
 pub fn safetensors_bytes(w: &HeadsWeights) -> Result<Vec<u8>, TrainError> {
-    let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = LAYERS
-        .iter()
-        .enumerate()
-        .flat_map(|(i, &id)| {
-            let (k, n) = w.dims.shape(id);
-            let le = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
-            [
-                (
-                    format!("{}.weight", LAYER_NAMES[i]),
-                    le(&w.weights[i]),
-                    vec![n, k],
-                ),
-                (format!("{}.bias", LAYER_NAMES[i]), le(&w.bias[i]), vec![n]),
-            ]
-        })
-        .collect();
-    let views = bytes
-        .iter()
-        .map(|(name, b, shape)| {
-            TensorView::new(Dtype::F32, shape.clone(), b)
-                .map(|v| (name.clone(), v))
-                .map_err(|e| TrainError::Config(e.to_string()))
-        })
-        .collect::<Result<Vec<_>, _>>()?;
-    let mut meta = std::collections::HashMap::new();
-    meta.insert(
-        "layout".to_string(),
-        "gravcal heads, LayerId order; weight [N, K] row-major, y = W x + b; reads raw features"
-            .to_string(),
-    );
-    safetensors::serialize(views, Some(meta)).map_err(|e| TrainError::Config(e.to_string()))
+    w.to_safetensors()
+        .map_err(|e| TrainError::Config(e.to_string()))
 }
 
 /// Reads blob-layout weights from a `weights.safetensors` file.
 pub fn read_safetensors(path: &Path) -> Result<HeadsWeights, TrainError> {
     let bytes = std::fs::read(path).map_err(|e| TrainError::io(path, e))?;
-    let st =
-        SafeTensors::deserialize(&bytes).map_err(|e| TrainError::bad_file(path, e.to_string()))?;
-    let get = |name: &str| -> Result<(Vec<usize>, Vec<f32>), TrainError> {
-        let t = st
-            .tensor(name)
-            .map_err(|e| TrainError::bad_file(path, format!("tensor `{name}`: {e}")))?;
-        if t.dtype() != Dtype::F32 {
-            return Err(TrainError::bad_file(
-                path,
-                format!("tensor `{name}` is not f32"),
-            ));
-        }
-        let v = gravcal_host::backbone::finetuned_tail::f32_from_le(t.data());
-        if !v.iter().all(|x| x.is_finite()) {
-            return Err(TrainError::bad_file(
-                path,
-                format!("tensor `{name}` has non-finite values"),
-            ));
-        }
-        Ok((t.shape().to_vec(), v))
-    };
-    let mut weights: [Vec<f32>; 6] = Default::default();
-    let mut bias: [Vec<f32>; 6] = Default::default();
-    let mut shapes = [(0usize, 0usize); 6];
-    for i in 0..6 {
-        let (ws, wv) = get(&format!("{}.weight", LAYER_NAMES[i]))?;
-        let (bs, bv) = get(&format!("{}.bias", LAYER_NAMES[i]))?;
-        let (&[n, k], &[nb]) = (ws.as_slice(), bs.as_slice()) else {
-            return Err(TrainError::bad_file(
-                path,
-                format!("layer {}: bad rank", LAYER_NAMES[i]),
-            ));
-        };
-        if nb != n {
-            return Err(TrainError::bad_file(
-                path,
-                format!("layer {}: {nb} biases for {n} rows", LAYER_NAMES[i]),
-            ));
-        }
-        shapes[i] = (k, n);
-        weights[i] = wv;
-        bias[i] = bv;
-    }
-    let dims = Dims {
-        features: shapes[LayerId::Corr1 as usize].0,
-        prior_hidden: shapes[LayerId::Prior1 as usize].1,
-        corr_hidden: shapes[LayerId::Corr1 as usize].1,
-        img_hidden: shapes[LayerId::Img1 as usize].1,
-    };
-    for (i, &id) in LAYERS.iter().enumerate() {
-        if dims.shape(id) != shapes[i] {
-            return Err(TrainError::bad_file(
-                path,
-                format!(
-                    "layer {}: shape {:?} does not fit dims {dims:?}",
-                    LAYER_NAMES[i], shapes[i]
-                ),
-            ));
-        }
-    }
-    Ok(HeadsWeights {
-        dims,
-        weights,
-        bias,
-    })
+    HeadsWeights::from_safetensors(&bytes).map_err(|e| TrainError::bad_file(path, e.to_string()))
 }
 
 /// Writes the model directory. `raw_train` are the **raw** (unstandardized) training frames,
@@ -483,9 +390,10 @@ fn write_model_files(
     };
     let mut backbone = BackboneInfo::of(meta);
     if let Some(t) = &outcome.tail {
+        // f16 differences to the checkpoint: the trainer evaluated exactly this rounding.
         let tail_bytes = t
             .tail
-            .to_safetensors()
+            .to_safetensors_f16_delta(&crate::backbone_tail::pinned_lite0()?)
             .map_err(|e| TrainError::Config(e.to_string()))?;
         let onnx = crate::backbone_tail::finetuned_onnx_bytes(&t.tail)?;
         write_bytes(&dir.join(TAIL_FILE), &tail_bytes)?;
@@ -500,7 +408,6 @@ fn write_model_files(
         };
     }
     write_bytes(&dir.join("weights.safetensors"), &safetensors_bytes(&w)?)?;
-    write_bytes(&dir.join("heads_f32.gchd"), &fb)?;
     write_bytes(&dir.join("heads_int8.gchd"), &qb)?;
     let mut csv = String::from(
         "epoch,lr,train_loss,train_main_deg,val_loss,val_fused_deg,val_imu_only_deg,val_image_only_deg,val_mean_tau,skipped_batches,seconds\n",
@@ -567,7 +474,8 @@ pub struct LoadedModel {
 }
 
 /// Loads a model directory written by [`write_model_dir`] (for `--init`): the weights from
-/// `weights.safetensors`, checked against `manifest.json`'s dims and against `heads_f32.gchd`.
+/// `weights.safetensors`, checked against `manifest.json`'s dims (and against `heads_f32.gchd`
+/// where an older folder still has one).
 pub fn load_model_dir(dir: &Path) -> Result<LoadedModel, TrainError> {
     let mpath = dir.join("manifest.json");
     let text = std::fs::read_to_string(&mpath).map_err(|e| TrainError::io(&mpath, e))?;
@@ -587,13 +495,15 @@ pub fn load_model_dir(dir: &Path) -> Result<LoadedModel, TrainError> {
         ));
     }
     let bpath = dir.join("heads_f32.gchd");
-    let blob = std::fs::read(&bpath).map_err(|e| TrainError::io(&bpath, e))?;
-    HeadsBlob::parse(&blob).map_err(|e| TrainError::bad_file(&bpath, format!("{e:?}")))?;
-    if blob != weights.to_f32_blob()? {
-        return Err(TrainError::bad_file(
-            &bpath,
-            "does not match weights.safetensors",
-        ));
+    if bpath.exists() {
+        let blob = std::fs::read(&bpath).map_err(|e| TrainError::io(&bpath, e))?;
+        HeadsBlob::parse(&blob).map_err(|e| TrainError::bad_file(&bpath, format!("{e:?}")))?;
+        if blob != weights.to_f32_blob()? {
+            return Err(TrainError::bad_file(
+                &bpath,
+                "does not match weights.safetensors",
+            ));
+        }
     }
     Ok(LoadedModel { weights, manifest })
 }

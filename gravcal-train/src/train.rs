@@ -12,7 +12,7 @@
 //! pooled features of a batch come from. Validation and test frames go through the current
 //! tail once per evaluation, then through the same heads code as the pooled case.
 
-use crate::backbone_tail::{TailModel, init_neck, tail_finite};
+use crate::backbone_tail::{TailModel, init_neck, pinned_lite0, tail_finite};
 use crate::data::{Frames, Standardization};
 use crate::error::TrainError;
 use crate::gate_calibration::{self, CalibrationFit, GateCalibration};
@@ -557,6 +557,33 @@ pub fn train(
     }
     let Some((_, best_epoch, weights, raw, best_tail)) = best else {
         return Err(TrainError::Config("no epoch ran".into()));
+    };
+    // The model folder stores the tail as f16 differences to the checkpoint
+    // (`BackboneTail::to_safetensors_f16_delta`): from here on every number is of that rounded
+    // tail, the validation frames run through it again, so that the manifest describes
+    // exactly the graph a user runs.
+    let (best_tail, raw) = match (best_tail, &tail_state) {
+        (Some(t), Some((acts, raw_acts, _))) => {
+            let t = t
+                .rounded_f16_delta(&pinned_lite0()?)
+                .map_err(|e| TrainError::Config(format!("rounding the tail to f16: {e}")))?;
+            let before = score(&val_set, &raw, &GateCalibration::IDENTITY).stats();
+            val_set = acts.pooled(&TailModel::from_host(&t, &plain)?, &raw_acts[1], &plain);
+            if let Some(s) = &standardization {
+                s.apply(&mut val_set);
+            }
+            let heads = GravCalModel::from_weights(&weights, &plain);
+            let raw = run_heads(&heads, &val_set, &plain, 256);
+            let after = score(&val_set, &raw, &GateCalibration::IDENTITY).stats();
+            writeln!(
+                log,
+                "tail rounded to f16 differences: validation fused {:.4}° -> {:.4}°, image-only {:.4}° -> {:.4}°",
+                before.fused.mean, after.fused.mean, before.image_only.mean, after.image_only.mean
+            )
+            .ok();
+            (Some(t), raw)
+        }
+        (t, _) => (t, raw),
     };
 
     let val_uncalibrated = score(&val_set, &raw, &GateCalibration::IDENTITY);

@@ -9,7 +9,7 @@ use std::time::Instant;
 
 use gravcal_train::export::load_model_dir;
 
-const FILES: [&str; 3] = ["heads_f32.gchd", "heads_int8.gchd", "weights.safetensors"];
+const FILES: [&str; 2] = ["heads_int8.gchd", "weights.safetensors"];
 
 fn command(dataset: &Path, out: &Path) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_gravcal-train"));

@@ -102,9 +102,12 @@ fn a_run_writes_a_model_dir_that_loads_and_fine_tunes() {
         echo: false,
     };
     let m = run(&args).unwrap();
+    assert!(
+        !out.join("heads_f32.gchd").exists(),
+        "derived from the weights on load"
+    );
     for f in [
         "weights.safetensors",
-        "heads_f32.gchd",
         "heads_int8.gchd",
         "manifest.json",
         "train_log.csv",
@@ -168,12 +171,7 @@ fn a_run_writes_a_model_dir_that_loads_and_fine_tunes() {
     assert_eq!(rq_json["quantization"], json["quantization"]);
     assert_eq!(rq_json["int8_vs_f32"], json["int8_vs_f32"]);
     assert_eq!(r.manifest["requantized"]["calibration_frames"], 64);
-    for f in [
-        "weights.safetensors",
-        "heads_f32.gchd",
-        "train_log.csv",
-        "curves.png",
-    ] {
+    for f in ["weights.safetensors", "train_log.csv", "curves.png"] {
         assert_eq!(
             std::fs::read(rq.join(f)).unwrap(),
             std::fs::read(out.join(f)).unwrap(),

@@ -99,7 +99,7 @@ fn read_blob(p: &Path) -> Result<(), String> {
 /// A model folder that is the default model with one file replaced.
 fn model_with(dir: &Path, file: &str, bytes: &[u8]) {
     std::fs::create_dir_all(dir).unwrap();
-    for f in ["manifest.json", "heads_f32.gchd", "heads_int8.gchd"] {
+    for f in ["manifest.json", "weights.safetensors", "heads_int8.gchd"] {
         std::fs::copy(repo().join("models/default").join(f), dir.join(f)).unwrap();
     }
     write(&dir.join(file), bytes);
@@ -436,21 +436,33 @@ fn cases() -> Vec<Case> {
             read_model,
         ),
         case(
-            "model_f32_bit_flipped",
-            &["heads_f32.gchd", "checksum"],
+            "model_weights_truncated",
+            &["weights.safetensors"],
             |p| {
-                let mut b = std::fs::read(repo().join("models/default/heads_f32.gchd")).unwrap();
-                b[5000] ^= 1;
-                model_with(p, "heads_f32.gchd", &b)
+                let b = std::fs::read(repo().join("models/default/weights.safetensors")).unwrap();
+                model_with(p, "weights.safetensors", &b[..b.len() - 1000])
             },
             read_model,
         ),
         case(
-            "model_missing_blob",
-            &["heads_f32.gchd"],
+            "model_weights_nan",
+            &["weights.safetensors", "non-finite"],
+            |p| {
+                let mut b =
+                    std::fs::read(repo().join("models/default/weights.safetensors")).unwrap();
+                // The last four bytes are the last f32 of the last tensor: a NaN there.
+                let n = b.len();
+                b[n - 4..].copy_from_slice(&f32::NAN.to_le_bytes());
+                model_with(p, "weights.safetensors", &b)
+            },
+            read_model,
+        ),
+        case(
+            "model_missing_weights",
+            &["weights.safetensors"],
             |p| {
                 model_with(p, "manifest.json", b"{}");
-                std::fs::remove_file(p.join("heads_f32.gchd")).unwrap();
+                std::fs::remove_file(p.join("weights.safetensors")).unwrap();
             },
             read_model,
         ),
