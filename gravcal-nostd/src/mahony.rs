@@ -221,16 +221,27 @@ impl MahonyOutput {
     }
 }
 
-/// The Mahony filter. `Copy`, 60-odd bytes, no allocation.
+/// The Mahony filter. `Copy`, about 130 bytes, no allocation.
+///
+/// Two ways to feed it, with the same arithmetic (one per-sample step, [`Config::step`]) and
+/// therefore the same bits: [`update`](Self::update) per sample, or
+/// [`update_batch`](Self::update_batch) per FIFO burst of samples at one rate.
 #[derive(Clone, Copy, Debug)]
 pub struct Mahony {
+    cfg: Config,
+    st: State,
+}
+
+/// The settings and what [`Mahony::new`] caches from them: read-only while filtering.
+#[derive(Clone, Copy, Debug)]
+struct Config {
     settings: MahonySettings,
     /// cos of the rejection threshold, cached (`-2` when rejection is off: never rejects).
     cos_reject: f32,
     /// Acceleration rejection is on (`accel_rejection_deg > 0`).
     rejection_on: bool,
     /// Squared bounds and 1/g, cached from the settings for the hot path. `max_g2` is −1 when
-    /// the settings are invalid, so the one range test of `update` refuses every sample then.
+    /// the settings are invalid, so the one range test of the step refuses every sample then.
     max_g2: f32,
     max_a2: f32,
     min_a2: f32,
@@ -238,6 +249,14 @@ pub struct Mahony {
     inv_gravity: f32,
     /// `settings.validate()` passed.
     settings_ok: bool,
+    /// Bias estimation is on (`ki > 0`).
+    bias_on: bool,
+}
+
+/// What a sample changes. Kept apart from [`Config`] so that the batch path can work on a
+/// local copy (in registers) and write it back once per batch.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct State {
     /// Quaternion components (w, x, y, z), body → world. Always unit and finite.
     q: [f32; 4],
     bias: [f32; 3],
@@ -247,13 +266,117 @@ pub struct Mahony {
     /// The initialisation ramp is running (`t_init_s < init_period_s`), cached as a flag so the
     /// hot path tests one byte instead of comparing two floats.
     ramping: bool,
-    /// Bias estimation is on (`ki > 0`).
-    bias_on: bool,
     /// Low-passed accelerometer direction in the world frame (for the rejection test only).
     f_world: [f32; 3],
     /// Recovery trigger, s: grows by dt while rejecting, shrinks by 9·dt while accepting.
     rejected_s: f32,
     recovering: bool,
+}
+
+/// [`Config::step`] modes: any state, or steady mode (initialised, ramp over, rejection off)
+/// with bias estimation on or off.
+const GENERAL: u8 = 0;
+const STEADY_BIAS: u8 = 1;
+const STEADY_NO_BIAS: u8 = 2;
+
+/// What one accepted sample reports beyond the state (the rest of [`MahonyOutput`]).
+#[derive(Clone, Copy, Debug)]
+struct Step {
+    nongravity_ratio: f32,
+    accel_ignored: bool,
+}
+
+/// One sample of a burst for [`Mahony::update_batch`]: what an IMU FIFO holds per sample
+/// (the MPU-6050's FIFO has no timestamps; the batch has one `dt`).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MahonySample {
+    /// Angular velocity, rad/s.
+    pub gyro_rad_s: Vec3,
+    /// Specific force, m/s².
+    pub accel_m_s2: Vec3,
+}
+
+/// A rejected sample of a batch: its index in the batch and why ([`SampleError`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BatchError {
+    /// Index of the sample in the slice given to [`Mahony::update_batch`].
+    pub index: usize,
+    /// Why it was rejected (the error [`Mahony::update`] returns for it).
+    pub error: SampleError,
+}
+
+impl core::fmt::Display for BatchError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "sample {} of the batch: {}", self.index, self.error)
+    }
+}
+
+impl core::error::Error for BatchError {}
+
+/// What [`Mahony::update_batch`] did with a burst.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MahonyBatch {
+    /// The output of the last accepted sample, exactly what [`Mahony::update`] would have
+    /// returned for it; `None` when no sample was accepted (an empty batch, or all rejected).
+    pub last: Option<MahonyOutput>,
+    /// Samples accepted (they changed the state, in order).
+    pub accepted: usize,
+    /// Samples rejected (each left the state untouched, as a rejected [`Mahony::update`] does).
+    pub rejected: usize,
+    /// The first rejected sample, if any: its index and reason.
+    pub first_rejected: Option<BatchError>,
+}
+
+impl MahonyBatch {
+    /// `Ok(last)` when no sample was rejected (`Ok(None)` for an empty batch), else `Err` with
+    /// the first rejected sample: for callers that treat any corrupt sample in a burst as a
+    /// fault (e.g. to reset the FIFO). The samples after it were still used either way.
+    pub fn all_accepted(&self) -> Result<Option<MahonyOutput>, BatchError> {
+        match self.first_rejected {
+            Some(e) => Err(e),
+            None => Ok(self.last),
+        }
+    }
+}
+
+/// The rejected samples of a batch so far: a value, so that the batch loop keeps it in
+/// registers.
+#[derive(Clone, Copy, Debug, Default)]
+struct Rejections {
+    count: usize,
+    first: Option<BatchError>,
+}
+
+impl Rejections {
+    #[inline(always)]
+    fn note(&mut self, index: usize, error: SampleError) {
+        self.count += 1;
+        if self.first.is_none() {
+            self.first = Some(BatchError { index, error });
+        }
+    }
+
+    /// A batch with an invalid `dt`: every sample is rejected, each for the reason `update`
+    /// would give it.
+    #[cold]
+    #[inline(never)]
+    fn all(cfg: &Config, samples: &[MahonySample]) -> Self {
+        let mut rej = Self::default();
+        for (index, s) in samples.iter().enumerate() {
+            rej.note(index, cfg.classify(&s.gyro_rad_s, &s.accel_m_s2));
+        }
+        rej
+    }
+
+    #[inline(always)]
+    fn report(self, n: usize, last: Option<MahonyOutput>) -> MahonyBatch {
+        MahonyBatch {
+            last,
+            accepted: n - self.count,
+            rejected: self.count,
+            first_rejected: self.first,
+        }
+    }
 }
 
 impl Default for Mahony {
@@ -275,55 +398,58 @@ impl Mahony {
         };
         let settings_ok = settings.validate().is_ok();
         Self {
-            settings,
-            cos_reject,
-            rejection_on: settings.accel_rejection_deg > 0.0,
-            max_g2: if settings_ok {
-                settings.max_gyro_rad_s * settings.max_gyro_rad_s
-            } else {
-                -1.0
+            cfg: Config {
+                settings,
+                cos_reject,
+                rejection_on: settings.accel_rejection_deg > 0.0,
+                max_g2: if settings_ok {
+                    settings.max_gyro_rad_s * settings.max_gyro_rad_s
+                } else {
+                    -1.0
+                },
+                max_a2: settings.max_accel_m_s2 * settings.max_accel_m_s2,
+                min_a2: settings.min_accel_m_s2 * settings.min_accel_m_s2,
+                max_b2: settings.max_bias_rad_s * settings.max_bias_rad_s,
+                inv_gravity: 1.0 / settings.gravity_m_s2,
+                settings_ok,
+                bias_on: settings.ki > 0.0,
             },
-            max_a2: settings.max_accel_m_s2 * settings.max_accel_m_s2,
-            min_a2: settings.min_accel_m_s2 * settings.min_accel_m_s2,
-            max_b2: settings.max_bias_rad_s * settings.max_bias_rad_s,
-            inv_gravity: 1.0 / settings.gravity_m_s2,
-            settings_ok,
-            q: [1.0, 0.0, 0.0, 0.0],
-            bias: [0.0; 3],
-            initialised: false,
-            t_init_s: 0.0,
-            ramping: false,
-            bias_on: settings.ki > 0.0,
-            f_world: [0.0, 0.0, 1.0],
-            rejected_s: 0.0,
-            recovering: false,
+            st: State {
+                q: [1.0, 0.0, 0.0, 0.0],
+                bias: [0.0; 3],
+                initialised: false,
+                t_init_s: 0.0,
+                ramping: false,
+                f_world: [0.0, 0.0, 1.0],
+                rejected_s: 0.0,
+                recovering: false,
+            },
         }
     }
 
     /// The settings in use.
     pub fn settings(&self) -> &MahonySettings {
-        &self.settings
+        &self.cfg.settings
     }
 
     /// Forgets the state; the next valid sample initialises the filter again.
     pub fn reset(&mut self) {
-        *self = Self::new(self.settings);
+        *self = Self::new(self.cfg.settings);
     }
 
     /// Whether a valid sample has initialised the filter.
     pub fn is_initialised(&self) -> bool {
-        self.initialised
+        self.st.initialised
     }
 
     /// Current orientation estimate, body → world.
     pub fn quaternion(&self) -> UnitQuaternion<f32> {
-        let [w, x, y, z] = self.q;
-        UnitQuaternion::new_unchecked(Quaternion::new(w, x, y, z))
+        self.st.quaternion()
     }
 
     /// Current gyro-bias estimate, rad/s.
     pub fn gyro_bias(&self) -> Vec3 {
-        Vector3::new(self.bias[0], self.bias[1], self.bias[2])
+        self.st.gyro_bias()
     }
 
     /// Starts from a known orientation and bias instead of the first accelerometer sample
@@ -343,7 +469,7 @@ impl Mahony {
             q_body_to_world.k,
         ];
         let n = sqrtf(q.iter().map(|v| v * v).sum::<f32>());
-        let bmax = self.settings.max_bias_rad_s;
+        let bmax = self.cfg.settings.max_bias_rad_s;
         if !n.is_finite()
             || n < 0.5
             || gyro_bias_rad_s
@@ -352,14 +478,15 @@ impl Mahony {
         {
             return Err(SampleError::BadState);
         }
-        self.q = q.map(|v| v / n);
-        self.bias = [gyro_bias_rad_s.x, gyro_bias_rad_s.y, gyro_bias_rad_s.z];
-        self.initialised = true;
-        self.t_init_s = self.settings.init_period_s;
-        self.ramping = false;
-        self.f_world = [0.0, 0.0, 1.0];
-        self.rejected_s = 0.0;
-        self.recovering = false;
+        let st = &mut self.st;
+        st.q = q.map(|v| v / n);
+        st.bias = [gyro_bias_rad_s.x, gyro_bias_rad_s.y, gyro_bias_rad_s.z];
+        st.initialised = true;
+        st.t_init_s = self.cfg.settings.init_period_s;
+        st.ramping = false;
+        st.f_world = [0.0, 0.0, 1.0];
+        st.rejected_s = 0.0;
+        st.recovering = false;
         Ok(())
     }
 
@@ -374,7 +501,176 @@ impl Mahony {
         accel_m_s2: &Vec3,
         dt_s: f32,
     ) -> Result<MahonyOutput, SampleError> {
-        let s = self.settings;
+        // One general step (a steady-mode dispatch here, as in `update_batch`, measured 10
+        // instructions slower on the Cortex-M4F: both copies then share one register budget).
+        let (cfg, st) = (&self.cfg, &mut self.st);
+        let step = cfg.step::<GENERAL>(st, gyro_rad_s, accel_m_s2, dt_s, cfg.dt_ok(dt_s))?;
+        Ok(st.output(step))
+    }
+
+    /// A burst of samples taken `dt_s` apart (an IMU FIFO read at a fixed output data rate),
+    /// in order; `dt_s` is also the step of the first sample from the previous one.
+    ///
+    /// **Same bits as [`update`](Self::update) per sample**: afterwards the state is exactly
+    /// what `for s in samples { let _ = f.update(&s.gyro_rad_s, &s.accel_m_s2, dt_s); }`
+    /// leaves, and [`MahonyBatch::last`] is that loop's last `Ok` output. Both run the same
+    /// per-sample step; the batch only keeps the state in registers across samples and builds
+    /// one output record instead of one per sample, which is what saves instructions.
+    ///
+    /// A rejected sample (the same [`SampleError`] `update` would give) leaves the state
+    /// untouched and the rest of the burst is still used (one bad sample must not throw away a
+    /// FIFO); it is counted, and the first one is reported by index. Never panics, never
+    /// writes NaN into the state.
+    ///
+    /// Why only the last output: the attitude controller (100-500 Hz) and the camera-rate
+    /// GravCal heads want the newest attitude, and the bias, which the rate loop subtracts
+    /// from the raw gyro, changes by at most `ki·dt·π` rad/s per sample. Writing every
+    /// sample's record would cost the stores the batch saves. A caller that needs every
+    /// sample's output calls `update` per sample (same bits).
+    pub fn update_batch(&mut self, samples: &[MahonySample], dt_s: f32) -> MahonyBatch {
+        let n = samples.len();
+        if !self.cfg.dt_ok(dt_s) {
+            let rej = Rejections::all(&self.cfg, samples);
+            return rej.report(n, None);
+        }
+        // The general step, on the state in place, until the filter is in its steady mode
+        // (initialised, ramp over, rejection off), which it never leaves: a separate function,
+        // so that what it needs (the rejection low-pass, the ramp) is not set up for the
+        // steady loop.
+        let (mut i, mut last, mut rej) = (0, None, Rejections::default());
+        if !self.cfg.is_steady(&self.st) {
+            (i, last, rej) = self.batch_until_steady(samples, dt_s);
+        }
+        if i == n {
+            return rej.report(n, last.map(|step| self.st.output(step)));
+        }
+        // Steady from here on: the loop compiled for bias estimation on or off.
+        let (last, rej) = if self.cfg.bias_on {
+            self.batch_steady::<STEADY_BIAS>(samples, i, dt_s, rej, last)
+        } else {
+            self.batch_steady::<STEADY_NO_BIAS>(samples, i, dt_s, rej, last)
+        };
+        rej.report(n, last)
+    }
+
+    /// The rest of a batch from sample `i` on, in steady mode (`MODE`: [`STEADY_BIAS`] or
+    /// [`STEADY_NO_BIAS`], as `bias_on`): the same step with the branches that can no longer be
+    /// taken removed at compile time, on a local copy of the state that nothing else can see,
+    /// so that it stays in registers across samples. Returns the last accepted sample's step.
+    #[inline(always)]
+    fn batch_steady<const MODE: u8>(
+        &mut self,
+        samples: &[MahonySample],
+        mut i: usize,
+        dt_s: f32,
+        mut rej: Rejections,
+        mut last: Option<Step>,
+    ) -> (Option<MahonyOutput>, Rejections) {
+        let cfg = &self.cfg;
+        let mut st = self.st;
+        while i < samples.len() {
+            let s = &samples[i];
+            match cfg.step::<MODE>(&mut st, &s.gyro_rad_s, &s.accel_m_s2, dt_s, true) {
+                Ok(step) => last = Some(step),
+                Err(e) => rej.note(i, e),
+            }
+            i += 1;
+        }
+        // The steady step changes only q and the bias: write back those.
+        debug_assert_eq!(
+            State {
+                q: st.q,
+                bias: st.bias,
+                ..self.st
+            },
+            st
+        );
+        (self.st.q, self.st.bias) = (st.q, st.bias);
+        (last.map(|step| st.output(step)), rej)
+    }
+
+    /// The start of a batch while the filter is not in steady mode: general steps on the state
+    /// in place until it is (or the batch ends). Returns the index reached, the last accepted
+    /// sample's step and the rejections so far.
+    #[inline(never)]
+    fn batch_until_steady(
+        &mut self,
+        samples: &[MahonySample],
+        dt_s: f32,
+    ) -> (usize, Option<Step>, Rejections) {
+        let (mut i, mut last, mut rej) = (0, None, Rejections::default());
+        while i < samples.len() && !self.cfg.is_steady(&self.st) {
+            let s = &samples[i];
+            match self
+                .cfg
+                .step::<GENERAL>(&mut self.st, &s.gyro_rad_s, &s.accel_m_s2, dt_s, true)
+            {
+                Ok(step) => last = Some(step),
+                Err(e) => rej.note(i, e),
+            }
+            i += 1;
+        }
+        (i, last, rej)
+    }
+
+    /// Propagates with the gyro alone (e.g. in free fall, where the accelerometer reads ~0).
+    pub fn update_gyro_only(
+        &mut self,
+        gyro_rad_s: &Vec3,
+        dt_s: f32,
+    ) -> Result<MahonyOutput, SampleError> {
+        // Reuse the validated path with rejection forced: an "accelerometer" equal to the
+        // current up estimate produces zero correction and leaves the bias alone.
+        if !self.st.initialised {
+            return Err(SampleError::ZeroNormAccel);
+        }
+        let up = crate::geometry::up_in_body(&self.quaternion()) * self.cfg.settings.gravity_m_s2;
+        let saved = self.st;
+        let out = self.update(gyro_rad_s, &up, dt_s);
+        let st = &mut self.st;
+        (
+            st.t_init_s,
+            st.ramping,
+            st.f_world,
+            st.rejected_s,
+            st.recovering,
+        ) = (
+            saved.t_init_s,
+            saved.ramping,
+            saved.f_world,
+            saved.rejected_s,
+            saved.recovering,
+        );
+        out.map(|mut o| {
+            o.flags.accel_ignored = true;
+            // Free fall: |a| = 0, so r = 0/g − 1.
+            o.nongravity_ratio = -1.0;
+            o
+        })
+    }
+}
+
+impl Config {
+    /// The filter step for one sample (`dt_ok`: [`dt_ok`](Self::dt_ok) of `dt_s`, computed
+    /// by the caller so a batch tests its one `dt` once): validation, then initialisation or correction and
+    /// integration, on `st`. The only copy of the update arithmetic: [`Mahony::update`] runs
+    /// it on the filter's state, [`Mahony::update_batch`] on a local copy across a burst.
+    /// On `Err`, `st` is untouched.
+    ///
+    /// `MODE`: [`GENERAL`] for any state; [`STEADY_BIAS`] / [`STEADY_NO_BIAS`] when the
+    /// caller has checked [`is_steady`](Self::is_steady) (a state in steady mode stays in it)
+    /// and `bias_on` is on / off, so the initialisation, ramp, rejection and bias-flag branches
+    /// are compiled out.
+    #[inline(always)]
+    fn step<const MODE: u8>(
+        &self,
+        st: &mut State,
+        gyro_rad_s: &Vec3,
+        accel_m_s2: &Vec3,
+        dt_s: f32,
+        dt_ok: bool,
+    ) -> Result<Step, SampleError> {
+        let s = &self.settings;
         let (gx, gy, gz) = (gyro_rad_s.x, gyro_rad_s.y, gyro_rad_s.z);
         let (ax, ay, az) = (accel_m_s2.x, accel_m_s2.y, accel_m_s2.z);
         // Fast path: one comparison per vector accepts every valid sample, because a NaN or
@@ -382,7 +678,6 @@ impl Mahony {
         // rejected sample pays for finding out why (`classify`).
         let g2 = gx * gx + gy * gy + gz * gz;
         let a2 = ax * ax + ay * ay + az * az;
-        let dt_ok = dt_s > 0.0 && dt_s <= s.max_dt_s; // false for NaN too
         // `max_g2` < 0 with invalid settings: no sample passes.
         if !(g2 <= self.max_g2 && a2 <= self.max_a2 && a2 >= self.min_a2 && dt_ok) {
             return Err(self.classify(gyro_rad_s, accel_m_s2));
@@ -391,48 +686,58 @@ impl Mahony {
         let (vx, vy, vz) = (ax * inv_a, ay * inv_a, az * inv_a);
         let nongravity_ratio = a2 * inv_a * self.inv_gravity - 1.0;
 
-        if !self.initialised {
-            self.init_from_up(vx, vy, vz);
-            return Ok(self.output(nongravity_ratio, false));
+        let steady = MODE != GENERAL;
+        let bias_on = match MODE {
+            GENERAL => self.bias_on,
+            STEADY_BIAS => true,
+            _ => false,
+        };
+        debug_assert!(!steady || (self.is_steady(st) && bias_on == self.bias_on));
+        if !steady && !st.initialised {
+            self.init_from_up(st, vx, vy, vz);
+            return Ok(Step {
+                nongravity_ratio,
+                accel_ignored: false,
+            });
         }
 
-        let [qw, qx, qy, qz] = self.q;
+        let [qw, qx, qy, qz] = st.q;
         // Estimated up direction in the body frame: third row of R(q).
         let ux = 2.0 * (qx * qz - qw * qy);
         let uy = 2.0 * (qy * qz + qw * qx);
         let uz = qw * qw - qx * qx - qy * qy + qz * qz;
 
-        let initialising = self.ramping;
+        let initialising = !steady && st.ramping;
         // With rejection off (the default) the accelerometer is always used and the recovery
         // trigger would stay at zero, so the hot path skips both.
-        let use_accel = if initialising || !self.rejection_on {
+        let use_accel = if steady || initialising || !self.rejection_on {
             true
         } else {
-            self.accept_accel([qw, qx, qy, qz], [vx, vy, vz], [ux, uy, uz], dt_s)
+            self.accept_accel(st, [qw, qx, qy, qz], [vx, vy, vz], [ux, uy, uz], dt_s)
         };
 
-        let (mut wx, mut wy, mut wz) = (gx - self.bias[0], gy - self.bias[1], gz - self.bias[2]);
+        let (mut wx, mut wy, mut wz) = (gx - st.bias[0], gy - st.bias[1], gz - st.bias[2]);
         if use_accel {
             // ω_mes = v × v̂
             let ex = vy * uz - vz * uy;
             let ey = vz * ux - vx * uz;
             let ez = vx * uy - vy * ux;
             let kp = if initialising {
-                let frac = self.t_init_s / s.init_period_s;
+                let frac = st.t_init_s / s.init_period_s;
                 s.init_kp + (s.kp - s.init_kp) * frac
             } else {
                 s.kp
             };
-            if !initialising && self.bias_on {
+            if !initialising && bias_on {
                 let k = s.ki * dt_s;
                 let b = [
-                    self.bias[0] - k * ex,
-                    self.bias[1] - k * ey,
-                    self.bias[2] - k * ez,
+                    st.bias[0] - k * ex,
+                    st.bias[1] - k * ey,
+                    st.bias[2] - k * ez,
                 ];
                 // Anti-windup: each component within ±max_bias. Inside the ball of that radius
                 // every component already is, so the clamps run only outside it (rarely).
-                self.bias = if b[0] * b[0] + b[1] * b[1] + b[2] * b[2] <= self.max_b2 {
+                st.bias = if b[0] * b[0] + b[1] * b[1] + b[2] * b[2] <= self.max_b2 {
                     b
                 } else {
                     let bmax = s.max_bias_rad_s;
@@ -444,8 +749,8 @@ impl Mahony {
             wz += kp * ez;
         }
         if initialising {
-            self.t_init_s = clamp(self.t_init_s + dt_s, 0.0, s.init_period_s);
-            self.ramping = self.t_init_s < s.init_period_s;
+            st.t_init_s = clamp(st.t_init_s + dt_s, 0.0, s.init_period_s);
+            st.ramping = st.t_init_s < s.init_period_s;
         }
 
         // q ← normalize(q + ½ dt q ⊗ (0, ω)). The norm is ≥ 1 before normalising, so this cannot
@@ -457,49 +762,39 @@ impl Mahony {
         let ny = qy + qw * hy - qx * hz + qz * hx;
         let nz = qz + qw * hz + qx * hy - qy * hx;
         let inv_n = 1.0 / sqrtf(nw * nw + nx * nx + ny * ny + nz * nz);
-        self.q = [nw * inv_n, nx * inv_n, ny * inv_n, nz * inv_n];
-        Ok(self.output(nongravity_ratio, !use_accel))
+        st.q = [nw * inv_n, nx * inv_n, ny * inv_n, nz * inv_n];
+        Ok(Step {
+            nongravity_ratio,
+            accel_ignored: !use_accel,
+        })
     }
 
-    /// Propagates with the gyro alone (e.g. in free fall, where the accelerometer reads ~0).
-    pub fn update_gyro_only(
-        &mut self,
-        gyro_rad_s: &Vec3,
-        dt_s: f32,
-    ) -> Result<MahonyOutput, SampleError> {
-        // Reuse the validated path with rejection forced: an "accelerometer" equal to the
-        // current up estimate produces zero correction and leaves the bias alone.
-        if !self.initialised {
-            return Err(SampleError::ZeroNormAccel);
-        }
-        let up = crate::geometry::up_in_body(&self.quaternion()) * self.settings.gravity_m_s2;
-        let saved = (
-            self.t_init_s,
-            self.ramping,
-            self.f_world,
-            self.rejected_s,
-            self.recovering,
-        );
-        let out = self.update(gyro_rad_s, &up, dt_s);
-        (
-            self.t_init_s,
-            self.ramping,
-            self.f_world,
-            self.rejected_s,
-            self.recovering,
-        ) = saved;
-        out.map(|mut o| {
-            o.flags.accel_ignored = true;
-            // Free fall: |a| = 0, so r = 0/g − 1.
-            o.nongravity_ratio = -1.0;
-            o
-        })
+    /// `dt` in `(0, max_dt_s]` (false for NaN too); the step's `dt_ok` argument.
+    #[inline(always)]
+    fn dt_ok(&self, dt_s: f32) -> bool {
+        dt_s > 0.0 && dt_s <= self.settings.max_dt_s
+    }
+
+    /// Initialised, the ramp over and rejection off: the state `step::<true>` is for. A step
+    /// never leaves it (only `init_from_up` starts a ramp, and it runs once).
+    #[inline(always)]
+    fn is_steady(&self, st: &State) -> bool {
+        st.initialised && !st.ramping && !self.rejection_on
     }
 
     /// The acceleration-rejection test and recovery trigger (only with rejection on, after the
     /// initialisation period): whether this sample's accelerometer corrects the estimate.
     /// `q` is the state quaternion, `v` the measured and `u` the estimated up direction (body).
-    fn accept_accel(&mut self, q: [f32; 4], v: [f32; 3], u: [f32; 3], dt_s: f32) -> bool {
+    /// Inlined into the step, so that the batch's state copy never has its address taken.
+    #[inline(always)]
+    fn accept_accel(
+        &self,
+        st: &mut State,
+        q: [f32; 4],
+        v: [f32; 3],
+        u: [f32; 3],
+        dt_s: f32,
+    ) -> bool {
         let s = &self.settings;
         let [qw, qx, qy, qz] = q;
         let [vx, vy, vz] = v;
@@ -515,27 +810,27 @@ impl Mahony {
             + 2.0 * (qy * qz - qw * qx) * vz;
         let wz = u[0] * vx + u[1] * vy + u[2] * vz;
         let alpha = dt_s / (s.rejection_lpf_s + dt_s);
-        let f = &mut self.f_world;
+        let f = &mut st.f_world;
         f[0] += alpha * (wx - f[0]);
         f[1] += alpha * (wy - f[1]);
         f[2] += alpha * (wz - f[2]);
         let n = sqrtf(f[0] * f[0] + f[1] * f[1] + f[2] * f[2]);
         let agrees = f[2] >= self.cos_reject * n;
         let timeout = s.recovery_timeout_s;
-        self.rejected_s = if agrees {
-            clamp(self.rejected_s - 9.0 * dt_s, 0.0, timeout)
+        st.rejected_s = if agrees {
+            clamp(st.rejected_s - 9.0 * dt_s, 0.0, timeout)
         } else {
-            clamp(self.rejected_s + dt_s, 0.0, timeout)
+            clamp(st.rejected_s + dt_s, 0.0, timeout)
         };
-        if self.rejected_s >= timeout && !agrees {
-            self.recovering = true;
-        } else if self.rejected_s <= 0.0 {
-            self.recovering = false;
+        if st.rejected_s >= timeout && !agrees {
+            st.recovering = true;
+        } else if st.rejected_s <= 0.0 {
+            st.recovering = false;
         }
-        agrees || self.recovering
+        agrees || st.recovering
     }
 
-    /// Why `update` refused a sample (the slow path; the order gives the most specific reason).
+    /// Why the step refused a sample (the slow path; the order gives the most specific reason).
     /// Components are finite by the time the norms are compared, so the comparisons are exact
     /// (an overflowing square is +∞, which is out of range, as it should be).
     #[cold]
@@ -563,34 +858,47 @@ impl Mahony {
         }
     }
 
-    fn init_from_up(&mut self, vx: f32, vy: f32, vz: f32) {
+    fn init_from_up(&self, st: &mut State, vx: f32, vy: f32, vz: f32) {
         // The rotation taking the measured up (body) onto world +Z, yaw left at zero: the
         // shortest-arc quaternion q = normalize(1 + v·z, v × z), with v × z = (vy, −vx, 0).
         let w = 1.0 + vz;
         if w > 1e-6 {
             let n = sqrtf(w * w + vx * vx + vy * vy);
-            self.q = [w / n, vy / n, -vx / n, 0.0];
+            st.q = [w / n, vy / n, -vx / n, 0.0];
         } else {
             // Upside down: half a turn about X.
-            self.q = [0.0, 1.0, 0.0, 0.0];
+            st.q = [0.0, 1.0, 0.0, 0.0];
         }
-        self.bias = [0.0; 3];
-        self.initialised = true;
-        self.t_init_s = 0.0;
-        self.ramping = self.settings.init_period_s > 0.0;
-        self.f_world = [0.0, 0.0, 1.0];
-        self.rejected_s = 0.0;
-        self.recovering = false;
+        st.bias = [0.0; 3];
+        st.initialised = true;
+        st.t_init_s = 0.0;
+        st.ramping = self.settings.init_period_s > 0.0;
+        st.f_world = [0.0, 0.0, 1.0];
+        st.rejected_s = 0.0;
+        st.recovering = false;
+    }
+}
+
+impl State {
+    fn quaternion(&self) -> UnitQuaternion<f32> {
+        let [w, x, y, z] = self.q;
+        UnitQuaternion::new_unchecked(Quaternion::new(w, x, y, z))
     }
 
-    fn output(&self, nongravity_ratio: f32, accel_ignored: bool) -> MahonyOutput {
+    fn gyro_bias(&self) -> Vec3 {
+        Vector3::new(self.bias[0], self.bias[1], self.bias[2])
+    }
+
+    /// The output record of the sample that left this state.
+    #[inline(always)]
+    fn output(&self, step: Step) -> MahonyOutput {
         MahonyOutput {
             q_body_to_world: self.quaternion(),
             gyro_bias_rad_s: self.gyro_bias(),
-            nongravity_ratio,
+            nongravity_ratio: step.nongravity_ratio,
             flags: MahonyFlags {
                 initialising: self.ramping,
-                accel_ignored,
+                accel_ignored: step.accel_ignored,
                 recovering: self.recovering,
             },
         }
@@ -673,7 +981,7 @@ mod tests {
             .unwrap();
         f.update(&v(0.1, 0.0, 0.0), &v(0.0, 0.0, 9.81), 0.01)
             .unwrap();
-        let before = (f.q, f.bias, f.t_init_s);
+        let before = (f.st.q, f.st.bias, f.st.t_init_s);
         let z = v(0.0, 0.0, 0.0);
         let a = v(0.0, 0.0, 9.81);
         assert_eq!(
@@ -697,7 +1005,7 @@ mod tests {
         assert_eq!(f.update(&z, &a, -1.0), Err(SampleError::BadDt));
         assert_eq!(f.update(&z, &a, f32::NAN), Err(SampleError::BadDt));
         assert_eq!(f.update(&z, &a, 10.0), Err(SampleError::BadDt));
-        assert_eq!(before, (f.q, f.bias, f.t_init_s));
+        assert_eq!(before, (f.st.q, f.st.bias, f.st.t_init_s));
     }
 
     /// Anti-windup: a gyro that reads a constant 2 rad/s about two axes (far beyond any real
@@ -864,6 +1172,196 @@ mod tests {
             assert!((q.norm() - 1.0).abs() < 1e-4, "{q:?}");
             assert!((out.g_body().norm() - 1.0).abs() < 1e-4);
         }
+    }
+
+    /// Bits of an output, for bit-for-bit comparisons.
+    fn out_bits(o: &MahonyOutput) -> [u32; 9] {
+        let q = o.q_body_to_world.quaternion();
+        let b = o.gyro_bias_rad_s;
+        [
+            q.w,
+            q.i,
+            q.j,
+            q.k,
+            b.x,
+            b.y,
+            b.z,
+            o.nongravity_ratio,
+            o.flags.bits() as f32,
+        ]
+        .map(f32::to_bits)
+    }
+
+    /// Bits of the whole state (every field, the rejection machinery's too).
+    fn state_bits(f: &Mahony) -> ([u32; 12], [bool; 4]) {
+        let st = &f.st;
+        let mut v = [0u32; 12];
+        for (d, x) in v.iter_mut().zip(
+            st.q.iter()
+                .chain(&st.bias)
+                .chain(&st.f_world)
+                .chain([&st.t_init_s, &st.rejected_s]),
+        ) {
+            *d = x.to_bits();
+        }
+        (
+            v,
+            [st.initialised, st.ramping, st.recovering, f.cfg.bias_on],
+        )
+    }
+
+    /// Feeds `samples` to one filter per sample and to another in batches of `chunk`, and
+    /// checks after every batch: same state bits, `last` = the last `Ok` output, the counts
+    /// and the first rejected index and reason.
+    fn check_batch_equals_sequential(
+        settings: MahonySettings,
+        samples: &[MahonySample],
+        dt: f32,
+        chunk: usize,
+    ) {
+        let (mut single, mut batch) = (Mahony::new(settings), Mahony::new(settings));
+        for (c, part) in samples.chunks(chunk).enumerate() {
+            let (mut last, mut first, mut rejected) = (None, None, 0);
+            for (i, s) in part.iter().enumerate() {
+                match single.update(&s.gyro_rad_s, &s.accel_m_s2, dt) {
+                    Ok(o) => last = Some(o),
+                    Err(error) => {
+                        rejected += 1;
+                        first = first.or(Some(BatchError { index: i, error }));
+                    }
+                }
+            }
+            let r = batch.update_batch(part, dt);
+            let at = c * chunk;
+            assert_eq!(
+                state_bits(&batch),
+                state_bits(&single),
+                "state after batch at {at}"
+            );
+            assert_eq!(
+                r.last.map(|o| out_bits(&o)),
+                last.map(|o| out_bits(&o)),
+                "last at {at}"
+            );
+            assert_eq!(
+                (r.rejected, r.accepted, r.first_rejected),
+                (rejected, part.len() - rejected, first)
+            );
+            assert_eq!(r.all_accepted().is_ok(), first.is_none());
+        }
+    }
+
+    /// A simulator-like stream: rotation about changing axes, gravity plus motion, a gyro
+    /// bias, and every `bad_every`-th sample corrupted in one of the ways `update` rejects.
+    fn stream(n: usize, bad_every: usize) -> [MahonySample; 1200] {
+        assert!(n <= 1200);
+        let mut out = [MahonySample::default(); 1200];
+        let (mut q, dt) = (UnitQuaternion::<f32>::identity(), 0.005f32);
+        for (k, o) in out.iter_mut().enumerate().take(n) {
+            let t = k as f32 * dt;
+            let w = v(
+                libm::sinf(1.3 * t),
+                0.7 * libm::cosf(0.9 * t),
+                0.4 * libm::sinf(2.1 * t),
+            );
+            q = UnitQuaternion::new_normalize(
+                q.into_inner()
+                    * Quaternion::new(1.0, 0.5 * w.x * dt, 0.5 * w.y * dt, 0.5 * w.z * dt),
+            );
+            let up = q.inverse_transform_vector(&Vector3::z());
+            // A burst of linear acceleration now and then, for the rejection path.
+            let burst = if (k / 150) % 3 == 2 {
+                v(6.0, -4.0, 2.0)
+            } else {
+                v(0.0, 0.0, 0.0)
+            };
+            o.gyro_rad_s = w + v(0.02, -0.015, 0.01);
+            o.accel_m_s2 = up * STANDARD_GRAVITY + burst;
+            if bad_every > 0 && k % bad_every == bad_every - 1 {
+                match (k / bad_every) % 5 {
+                    0 => o.gyro_rad_s.y = f32::NAN,
+                    1 => o.accel_m_s2.z = f32::INFINITY,
+                    2 => o.accel_m_s2 = v(0.0, 0.0, 0.0),
+                    3 => o.gyro_rad_s.x = 1e4,
+                    _ => o.accel_m_s2.x = 1e5,
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn batch_is_bit_identical_to_sequential_updates() {
+        let base = MahonySettings::default();
+        let variants = [
+            base,
+            MahonySettings { ki: 0.0, ..base },
+            MahonySettings {
+                accel_rejection_deg: 10.0,
+                recovery_timeout_s: 0.3,
+                ..base
+            },
+            MahonySettings {
+                accel_rejection_deg: 10.0,
+                ki: 0.0,
+                ..base
+            },
+            MahonySettings {
+                init_period_s: 0.0,
+                ..base
+            },
+            // A bias bound the estimate reaches, so the per-component clamps run.
+            MahonySettings {
+                ki: 5.0,
+                max_bias_rad_s: 0.01,
+                ..base
+            },
+            MahonySettings { kp: -1.0, ..base }, // invalid: every sample rejected
+        ];
+        for s in variants {
+            for bad_every in [0, 7, 97] {
+                let samples = stream(1200, bad_every);
+                for chunk in [1, 3, 4, 8, 64, 1200] {
+                    check_batch_equals_sequential(s, &samples, 0.005, chunk);
+                }
+            }
+        }
+        // The first samples of a stream all invalid: the batch initialises later, as update.
+        let mut samples = stream(200, 0);
+        for s in samples.iter_mut().take(5) {
+            s.accel_m_s2 = v(0.0, 0.0, 0.0);
+        }
+        check_batch_equals_sequential(base, &samples[..200], 0.005, 8);
+    }
+
+    #[test]
+    fn batch_with_bad_dt_or_no_samples_leaves_the_state_alone() {
+        let samples = stream(16, 5);
+        for dt in [0.0, -0.005, f32::NAN, f32::INFINITY, 2.0] {
+            let mut f = Mahony::default();
+            f.update_batch(&samples[..8], 0.005);
+            let before = state_bits(&f);
+            let r = f.update_batch(&samples[..16], dt);
+            assert_eq!(state_bits(&f), before);
+            assert_eq!((r.accepted, r.rejected, r.last), (0, 16, None));
+            // Each sample gets the reason `update` gives: the corrupt sample 4 its own.
+            let e = r.first_rejected.unwrap();
+            assert_eq!((e.index, e.error), (0, SampleError::BadDt));
+            let mut g = f;
+            assert_eq!(
+                g.update(&samples[4].gyro_rad_s, &samples[4].accel_m_s2, dt),
+                Err(SampleError::NonFiniteGyro)
+            );
+            check_batch_equals_sequential(MahonySettings::default(), &samples[..16], dt, 16);
+        }
+        let mut f = Mahony::default();
+        let r = f.update_batch(&[], 0.005);
+        assert_eq!(
+            (r.accepted, r.rejected, r.last, r.first_rejected),
+            (0, 0, None, None)
+        );
+        assert_eq!(r.all_accepted(), Ok(None));
+        assert!(!f.is_initialised());
     }
 
     #[test]

@@ -1,5 +1,5 @@
 //! Property tests: no input stream can make the Mahony filter panic or put NaN in its state.
-use gravcal_nostd::mahony::{Mahony, MahonySettings};
+use gravcal_nostd::mahony::{BatchError, Mahony, MahonyOutput, MahonySample, MahonySettings};
 use gravcal_nostd::nalgebra::Vector3;
 use proptest::prelude::*;
 
@@ -111,6 +111,106 @@ proptest! {
         for (g, a, dt) in stream {
             prop_assert!(f.update(&Vector3::from(g), &Vector3::from(a), dt).is_ok());
             assert_sane(&f);
+        }
+    }
+}
+
+/// Everything the public API shows of a filter's state and of an output, as bits.
+fn filter_bits(f: &Mahony) -> ([u32; 7], bool) {
+    let (q, b) = (f.quaternion(), f.gyro_bias());
+    (
+        [q.w, q.i, q.j, q.k, b.x, b.y, b.z].map(f32::to_bits),
+        f.is_initialised(),
+    )
+}
+
+fn output_bits(o: &MahonyOutput) -> [u32; 9] {
+    let (q, b) = (o.q_body_to_world.quaternion(), o.gyro_bias_rad_s);
+    [
+        q.w,
+        q.i,
+        q.j,
+        q.k,
+        b.x,
+        b.y,
+        b.z,
+        o.nongravity_ratio,
+        o.flags.bits() as f32,
+    ]
+    .map(f32::to_bits)
+}
+
+/// Settings with rejection, the initialisation ramp and bias estimation each on or off.
+fn batch_settings() -> impl Strategy<Value = MahonySettings> {
+    (
+        0.0f32..5.0,
+        prop_oneof![Just(0.0f32), 0.0f32..2.0],
+        prop_oneof![Just(0.0f32), 1.0f32..60.0],
+        prop_oneof![Just(0.0f32), 0.01f32..0.3],
+        prop_oneof![Just(0.01f32), Just(0.2f32)],
+    )
+        .prop_map(|(kp, ki, rej, init, max_bias)| MahonySettings {
+            kp,
+            ki,
+            accel_rejection_deg: rej,
+            init_period_s: init,
+            recovery_timeout_s: 0.2,
+            max_bias_rad_s: max_bias,
+            ..Default::default()
+        })
+}
+
+/// Mostly plausible samples (so the filter runs), hostile ones mixed in.
+fn batch_sample() -> impl Strategy<Value = MahonySample> {
+    let plausible = (
+        [-3.0f32..3.0, -3.0f32..3.0, -3.0f32..3.0],
+        [-15.0f32..15.0, -15.0f32..15.0, -15.0f32..15.0],
+    );
+    let hostile = (
+        [hostile_f32(), hostile_f32(), hostile_f32()],
+        [hostile_f32(), hostile_f32(), hostile_f32()],
+    );
+    prop_oneof![6 => plausible, 1 => hostile].prop_map(|(g, a)| MahonySample {
+        gyro_rad_s: Vector3::from(g),
+        accel_m_s2: Vector3::from(a),
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+    /// `update_batch` over any chunking of any stream is bit for bit `update` per sample:
+    /// same state after every batch, `last` = the last accepted output, the same rejections.
+    #[test]
+    fn batches_are_bit_identical_to_single_updates(
+        s in batch_settings(),
+        stream in proptest::collection::vec(batch_sample(), 0..300),
+        chunks in proptest::collection::vec(1usize..20, 1..40),
+        dt in prop_oneof![8 => 1e-4f32..0.05, 1 => hostile_dt()],
+    ) {
+        let (mut single, mut batch) = (Mahony::new(s), Mahony::new(s));
+        let (mut start, mut c) = (0, 0);
+        while start < stream.len() {
+            let end = (start + chunks[c % chunks.len()]).min(stream.len());
+            c += 1;
+            let part = &stream[start..end];
+            let (mut last, mut first, mut rejected) = (None, None, 0);
+            for (i, x) in part.iter().enumerate() {
+                match single.update(&x.gyro_rad_s, &x.accel_m_s2, dt) {
+                    Ok(o) => last = Some(output_bits(&o)),
+                    Err(error) => {
+                        rejected += 1;
+                        first = first.or(Some(BatchError { index: i, error }));
+                    }
+                }
+            }
+            let r = batch.update_batch(part, dt);
+            prop_assert_eq!(filter_bits(&batch), filter_bits(&single), "after {}", end);
+            prop_assert_eq!(r.last.map(|o| output_bits(&o)), last);
+            prop_assert_eq!(r.first_rejected, first);
+            prop_assert_eq!((r.rejected, r.accepted), (rejected, part.len() - rejected));
+            assert_sane(&batch);
+            start = end;
         }
     }
 }
