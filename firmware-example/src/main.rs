@@ -25,6 +25,7 @@
 #![no_std]
 #![no_main]
 
+mod batch;
 mod golden;
 mod imu_source;
 mod measure;
@@ -43,7 +44,7 @@ use gravcal_nostd::blob::HeadsBlob;
 use gravcal_nostd::fusion::{self, Fused};
 use gravcal_nostd::geometry::{angle_deg, try_normalize};
 use gravcal_nostd::heads::{Features, Scratch};
-use gravcal_nostd::mahony::{Mahony, MahonySettings};
+use gravcal_nostd::mahony::{Mahony, MahonySample, MahonySettings};
 use gravcal_nostd::nalgebra::{Matrix3, Vector3};
 
 /// The shipped model's trained int8 heads.
@@ -178,6 +179,11 @@ fn main() -> ! {
 
     let mut mahony_float = Mahony::new(MahonySettings::default());
     let mut mahony_bus = Mahony::new(MahonySettings::default());
+    // The same filter fed in FIFO bursts of 4 and of 8 samples (`batch`), checked bit for bit
+    // against `mahony_float` after every burst. The stream's dt is the FIFO's one dt.
+    let fifo_dt = (1.0 / imu_source::RATE_HZ) as f32;
+    let mut batch4 = batch::BatchRun::<4>::new(Mahony::new(MahonySettings::default()), fifo_dt);
+    let mut batch8 = batch::BatchRun::<8>::new(Mahony::new(MahonySettings::default()), fifo_dt);
     let mut scratch = Scratch::<MAX_C, MAX_H>::new();
 
     let mut failures = 0u32;
@@ -216,6 +222,12 @@ fn main() -> ! {
         }
         let out_float = r_float.unwrap_or_else(|e| fail(format_args!("mahony: {e}")));
         ramping = out_float.flags.initialising;
+        let sample = MahonySample {
+            gyro_rad_s: s.gyro_rad_s,
+            accel_m_s2: s.accel_m_s2,
+        };
+        batch4.push(sample, dt, &mahony_float, &out_float, &counter);
+        batch8.push(sample, dt, &mahony_float, &out_float, &counter);
         let out_bus = mahony_bus
             .update(&reading.gyro_rad_s.into(), &reading.accel_m_s2.into(), dt)
             .unwrap_or_else(|e| fail(format_args!("mahony (bus): {e}")));
@@ -348,6 +360,9 @@ fn main() -> ! {
         ));
     }
 
+    batch4.check_rejection(&mahony_float);
+    batch8.check_rejection(&mahony_float);
+
     let n = h.n_frames;
     out::line(format_args!(
         "telemetry: {} MAVLink v2 messages on USART2 ({} baud; ATTITUDE_QUATERNION, NAMED_VALUE_FLOAT gc_tau, DEBUG_VECT gc_g_cam per frame)",
@@ -379,6 +394,10 @@ fn main() -> ! {
         ramp_instr / ramp_calls.max(1) as f32,
         (mahony_instr - ramp_instr) / (mahony_calls - ramp_calls).max(1) as f32,
         heads_instr_max / dq.macs() as f32
+    ));
+    let ((b4, b4_steady), (b8, b8_steady)) = (batch4.per_update(), batch8.per_update());
+    out::line(format_args!(
+        "measure instructions: Mahony update in FIFO batches (update_batch, bit-exact vs update, NaN sample skipped as update does): batch of 4 {b4:.1} per update ({b4_steady:.1} after the ramp), batch of 8 {b8:.1} ({b8_steady:.1})"
     ));
     out::line(format_args!(
         "measure at 168 MHz if 1 instruction = 1 cycle: Mahony {:.2} us, int8 heads {:.2} ms",
