@@ -223,7 +223,7 @@ impl MahonyOutput {
 
 /// The Mahony filter. `Copy`, about 130 bytes, no allocation.
 ///
-/// Two ways to feed it, with the same arithmetic (one per-sample step, [`Config::step`]) and
+/// Two ways to feed it, with the same arithmetic (one per-sample step, `Config::step`) and
 /// therefore the same bits: [`update`](Self::update) per sample, or
 /// [`update_batch`](Self::update_batch) per FIFO burst of samples at one rate.
 #[derive(Clone, Copy, Debug)]
