@@ -12,23 +12,6 @@ use gravcal_nostd::mahony::{BatchError, Mahony, MahonyOutput, MahonySample, Samp
 use crate::fail;
 use crate::measure::InstrCounter;
 
-/// Bits of everything a [`MahonyOutput`] carries.
-pub fn output_bits(o: &MahonyOutput) -> [u32; 9] {
-    let q = o.q_body_to_world.quaternion();
-    let b = o.gyro_bias_rad_s;
-    [
-        q.w.to_bits(),
-        q.i.to_bits(),
-        q.j.to_bits(),
-        q.k.to_bits(),
-        b.x.to_bits(),
-        b.y.to_bits(),
-        b.z.to_bits(),
-        o.nongravity_ratio.to_bits(),
-        o.flags.bits() as u32,
-    ]
-}
-
 /// Bits of a filter's state as its accessors show it (quaternion, bias).
 fn state_bits(f: &Mahony) -> [u32; 7] {
     let q = f.quaternion();
@@ -104,8 +87,7 @@ impl<const N: usize> BatchRun<N> {
             )),
         };
         self.ramping = last.flags.initialising;
-        if output_bits(&last) != output_bits(ref_out)
-            || state_bits(&self.filter) != state_bits(reference)
+        if last.to_bits() != ref_out.to_bits() || state_bits(&self.filter) != state_bits(reference)
         {
             fail(format_args!(
                 "batch {N}: output or state differs from the single updates (after {} samples)",
@@ -144,7 +126,7 @@ impl<const N: usize> BatchRun<N> {
         if r.first_rejected != expected
             || r.rejected != 1
             || r.accepted != N - 1
-            || r.last.map(|o| output_bits(&o)) != last_ok.map(|o| output_bits(&o))
+            || r.last.map(|o| o.to_bits()) != last_ok.map(|o| o.to_bits())
             || state_bits(&batch) != state_bits(&single)
         {
             fail(format_args!(

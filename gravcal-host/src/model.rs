@@ -251,13 +251,17 @@ mod tests {
     use crate::heads_blob::HeadsWeights;
     use gravcal_nostd::blob::Dims;
 
-    fn model(manifest: &str) -> Model {
-        let dims = Dims {
+    fn small_dims() -> Dims {
+        Dims {
             features: 8,
             prior_hidden: 4,
             corr_hidden: 4,
             img_hidden: 4,
-        };
+        }
+    }
+
+    fn model(manifest: &str) -> Model {
+        let dims = small_dims();
         let w = HeadsWeights::synthetic(dims, 1, 0.1);
         let f32_blob = w.to_f32_blob().unwrap();
         let int8_blob = w.to_int8_blob(&[0.01; 6]).unwrap();
@@ -266,12 +270,7 @@ mod tests {
 
     #[test]
     fn f32_blob_is_written_from_the_weights_or_read_from_an_older_folder() {
-        let dims = Dims {
-            features: 8,
-            prior_hidden: 4,
-            corr_hidden: 4,
-            img_hidden: 4,
-        };
+        let dims = small_dims();
         let w = HeadsWeights::synthetic(dims, 2, 0.1);
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path();

@@ -202,6 +202,25 @@ pub struct MahonyOutput {
 }
 
 impl MahonyOutput {
+    /// Every field as raw bits (quaternion w, i, j, k; bias x, y, z; non-gravity ratio;
+    /// flags), for bit-for-bit comparisons of two filters (tests, firmware self-checks).
+    pub fn to_bits(&self) -> [u32; 9] {
+        let q = self.q_body_to_world.quaternion();
+        let b = self.gyro_bias_rad_s;
+        let f = [q.w, q.i, q.j, q.k, b.x, b.y, b.z, self.nongravity_ratio].map(f32::to_bits);
+        [
+            f[0],
+            f[1],
+            f[2],
+            f[3],
+            f[4],
+            f[5],
+            f[6],
+            f[7],
+            self.flags.bits() as u32,
+        ]
+    }
+
     /// Gravity direction in the body frame, `g_imu = −v̂_up = −Rᵀ e_z` (unit): the third row of
     /// `R(q)`, negated. Computed on demand rather than in every `update`, because a flight
     /// controller runs the filter at the IMU rate and needs the gravity direction only at the
@@ -1174,24 +1193,6 @@ mod tests {
         }
     }
 
-    /// Bits of an output, for bit-for-bit comparisons.
-    fn out_bits(o: &MahonyOutput) -> [u32; 9] {
-        let q = o.q_body_to_world.quaternion();
-        let b = o.gyro_bias_rad_s;
-        [
-            q.w,
-            q.i,
-            q.j,
-            q.k,
-            b.x,
-            b.y,
-            b.z,
-            o.nongravity_ratio,
-            o.flags.bits() as f32,
-        ]
-        .map(f32::to_bits)
-    }
-
     /// Bits of the whole state (every field, the rejection machinery's too).
     fn state_bits(f: &Mahony) -> ([u32; 12], [bool; 4]) {
         let st = &f.st;
@@ -1239,8 +1240,8 @@ mod tests {
                 "state after batch at {at}"
             );
             assert_eq!(
-                r.last.map(|o| out_bits(&o)),
-                last.map(|o| out_bits(&o)),
+                r.last.map(|o| o.to_bits()),
+                last.map(|o| o.to_bits()),
                 "last at {at}"
             );
             assert_eq!(

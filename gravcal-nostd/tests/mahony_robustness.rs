@@ -1,5 +1,5 @@
 //! Property tests: no input stream can make the Mahony filter panic or put NaN in its state.
-use gravcal_nostd::mahony::{BatchError, Mahony, MahonyOutput, MahonySample, MahonySettings};
+use gravcal_nostd::mahony::{BatchError, Mahony, MahonySample, MahonySettings};
 use gravcal_nostd::nalgebra::Vector3;
 use proptest::prelude::*;
 
@@ -124,22 +124,6 @@ fn filter_bits(f: &Mahony) -> ([u32; 7], bool) {
     )
 }
 
-fn output_bits(o: &MahonyOutput) -> [u32; 9] {
-    let (q, b) = (o.q_body_to_world.quaternion(), o.gyro_bias_rad_s);
-    [
-        q.w,
-        q.i,
-        q.j,
-        q.k,
-        b.x,
-        b.y,
-        b.z,
-        o.nongravity_ratio,
-        o.flags.bits() as f32,
-    ]
-    .map(f32::to_bits)
-}
-
 /// Settings with rejection, the initialisation ramp and bias estimation each on or off.
 fn batch_settings() -> impl Strategy<Value = MahonySettings> {
     (
@@ -197,7 +181,7 @@ proptest! {
             let (mut last, mut first, mut rejected) = (None, None, 0);
             for (i, x) in part.iter().enumerate() {
                 match single.update(&x.gyro_rad_s, &x.accel_m_s2, dt) {
-                    Ok(o) => last = Some(output_bits(&o)),
+                    Ok(o) => last = Some(o.to_bits()),
                     Err(error) => {
                         rejected += 1;
                         first = first.or(Some(BatchError { index: i, error }));
@@ -206,7 +190,7 @@ proptest! {
             }
             let r = batch.update_batch(part, dt);
             prop_assert_eq!(filter_bits(&batch), filter_bits(&single), "after {}", end);
-            prop_assert_eq!(r.last.map(|o| output_bits(&o)), last);
+            prop_assert_eq!(r.last.map(|o| o.to_bits()), last);
             prop_assert_eq!(r.first_rejected, first);
             prop_assert_eq!((r.rejected, r.accepted), (rejected, part.len() - rejected));
             assert_sane(&batch);
