@@ -294,6 +294,26 @@ fn f16_delta_file_is_half_the_size_and_reads_back_the_rounded_tail() {
         bytes.len(),
         f32_bytes.len()
     );
+    // The same tail always gives the same bytes (the writer's metadata map iterates in a
+    // random order; the file has its keys sorted).
+    let mut necked_meta = tail.clone();
+    necked_meta.neck = Some(tail.empty_neck(2));
+    for t in [&tail, &necked_meta] {
+        let first = t.to_safetensors_f16_delta(&net).unwrap();
+        for _ in 0..8 {
+            assert_eq!(t.to_safetensors_f16_delta(&net).unwrap(), first);
+            assert_eq!(t.to_safetensors().unwrap(), t.to_safetensors().unwrap());
+        }
+        let header = String::from_utf8_lossy(&first[8..400]).to_string();
+        let (a, b) = (
+            header.find("first_block").unwrap(),
+            header.find("format").unwrap(),
+        );
+        assert!(a < b, "{header}");
+        if t.neck.is_some() {
+            assert!(b < header.find("neck_channels").unwrap(), "{header}");
+        }
+    }
     let rounded = tail.rounded_f16_delta(&net).unwrap();
     let back = BackboneTail::from_safetensors(&bytes, &net, path).unwrap();
     assert_eq!(back, rounded, "the reader gives exactly the rounded tail");
@@ -353,4 +373,16 @@ fn f16_delta_file_is_half_the_size_and_reads_back_the_rounded_tail() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("expected F16"), "{e}");
+}
+
+#[test]
+fn the_shipped_tail_file_is_what_the_writer_writes_for_it() {
+    let Some(net) = lite0() else { return };
+    let path = gravcal_host::model::default_model_dir().join("backbone_tail.safetensors");
+    let shipped = std::fs::read(&path).unwrap();
+    let tail = BackboneTail::from_safetensors(&shipped, &net, &path).unwrap();
+    // Reading the f16 differences back and writing them again is lossless, and the file is
+    // byte for byte what the writer produces (sorted metadata: reruns give the same bytes).
+    assert_eq!(tail.rounded_f16_delta(&net).unwrap(), tail);
+    assert!(tail.to_safetensors_f16_delta(&net).unwrap() == shipped);
 }

@@ -316,8 +316,9 @@ impl BackboneTail {
             views.push((name.as_str(), v));
         }
         let meta: HashMap<String, String> = meta_entries.into_iter().collect();
-        safetensors::serialize(views, Some(meta))
-            .map_err(|e| invalid(Path::new("tail"), e.to_string()))
+        let bytes = safetensors::serialize(views, Some(meta))
+            .map_err(|e| invalid(Path::new("tail"), e.to_string()))?;
+        sorted_metadata(bytes).map_err(|e| invalid(Path::new("tail"), e))
     }
 
     /// Reads a tail written by [`BackboneTail::to_safetensors`] or
@@ -383,6 +384,31 @@ impl BackboneTail {
         }
         Ok(tail)
     }
+}
+
+/// `bytes` (a safetensors file) with the keys of its `__metadata__` in sorted order, so that
+/// the same tail always gives the same bytes: the safetensors writer takes the metadata as a
+/// `HashMap` and writes it in that map's (per-process random) iteration order. Reordering keys
+/// keeps the header's length, so the tensor data and offsets are untouched.
+fn sorted_metadata(mut bytes: Vec<u8>) -> Result<Vec<u8>, String> {
+    let len = bytes
+        .get(..8)
+        .map(|b| u64::from_le_bytes(b.try_into().unwrap_or_default()) as usize)
+        .filter(|&n| 8 + n <= bytes.len())
+        .ok_or("safetensors header length out of range")?;
+    let header = &bytes[8..8 + len];
+    let mut json: serde_json::Map<String, serde_json::Value> =
+        serde_json::from_slice(header).map_err(|e| format!("safetensors header: {e}"))?;
+    if let Some(serde_json::Value::Object(meta)) = json.get_mut("__metadata__") {
+        meta.sort_keys();
+    }
+    let mut text = serde_json::to_vec(&json).map_err(|e| e.to_string())?;
+    if text.len() > len {
+        return Err("safetensors header grew when sorting its metadata".into());
+    }
+    text.resize(len, b' ');
+    bytes[8..8 + len].copy_from_slice(&text);
+    Ok(bytes)
 }
 
 /// The values of tensor `name`, which must have `shape` and `dtype` (F32 or F16) and be finite.
