@@ -26,6 +26,7 @@
 //! | [`predict`] | image + prior → corrected gravity (remap, backbone, heads, fusion) |
 //! | [`overlay`] | gravity arrows on a frame (prior, output, truth) |
 //! | [`dataset`] | datasets: frames, labels, priors and cached features; split by session |
+//! | [`view_eval`] | the image branch on views at uniformly random orientations (the probes' protocol) |
 //! | [`vp_estimator`] | the "VP estimator" baseline: LSD segments, RANSAC vertical vanishing point |
 
 pub mod atomic;
@@ -55,4 +56,5 @@ pub mod report;
 pub mod sequence_prior;
 pub mod session_sim;
 pub mod stats;
+pub mod view_eval;
 pub mod vp_estimator;

@@ -30,6 +30,8 @@ enum Command {
     Predict(cli::predict::PredictArgs),
     /// Table 1, tilt bins and gate diagnostics of a model on a dataset split.
     Eval(cli::eval::EvalArgs),
+    /// The image branch on views at uniformly random orientations of the model's held-out panoramas.
+    EvalViews(cli::eval_views::EvalViewsArgs),
     /// A model folder's heads as GCHD blobs for firmware (`include_bytes!`).
     #[command(subcommand)]
     Model(cli::model::ModelCommand),
@@ -59,6 +61,7 @@ fn main() -> std::process::ExitCode {
         Command::Model(c) => cli::model::run(&c),
         Command::Predict(a) => cli::predict::run(&a),
         Command::Eval(a) => cli::eval::run(&a),
+        Command::EvalViews(a) => cli::eval_views::run(&a),
         // The backbone commands print their error chain themselves and exit non-zero.
         Command::Assets(c) => {
             cli_backbone::exit_on_error(cli_backbone::assets(c));

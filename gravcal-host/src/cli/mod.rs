@@ -3,6 +3,7 @@ pub mod dataset;
 pub mod demo;
 pub mod demo_imu;
 pub mod eval;
+pub mod eval_views;
 pub mod model;
 pub mod predict;
 pub mod prior;

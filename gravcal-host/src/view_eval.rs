@@ -1,0 +1,147 @@
+//! The image branch on single views at uniformly random orientations: the protocol of the
+//! trainer issue's probes ("crops at uniformly random orientations" of held-out panoramas),
+//! so that the image-only error can be compared with their table like for like.
+//!
+//! Per panorama, `views` static frames (no motion blur) are rendered with a distortion-free
+//! camera of horizontal field of view uniform in `fov_deg`, at an orientation uniform on SO(3)
+//! (a normalized 4-D Gaussian quaternion), from one seeded stream per panorama; each goes
+//! through the model's own preprocessing and backbone ([`Predictor`]) and its image-only
+//! estimate `g_img` is compared with the true gravity ([`gravity_label`]). The image head does
+//! not read the prior, so none is simulated.
+use gravcal_nostd::nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use gravcal_nostd::sim::SimRng;
+
+use crate::backbone::camera::Camera;
+use crate::backbone::image_input::RgbFrame;
+use crate::labels::gravity_label;
+use crate::panorama::{Panorama, scene_of};
+use crate::predict::{PredictError, Predictor, angle_deg, predict_features};
+use crate::render::{RayTable, RenderSettings, render};
+
+/// How the views are drawn.
+#[derive(Clone, Copy, Debug)]
+pub struct ViewOptions {
+    /// Views per panorama.
+    pub views: usize,
+    /// Seed of every random draw.
+    pub seed: u64,
+    /// Frame size, px.
+    pub width: usize,
+    /// Frame height, px.
+    pub height: usize,
+    /// Horizontal field of view range, degrees (uniform).
+    pub fov_deg: (f64, f64),
+}
+
+impl Default for ViewOptions {
+    fn default() -> Self {
+        Self {
+            views: 50,
+            seed: 1,
+            width: 320,
+            height: 240,
+            fov_deg: (50.0, 90.0),
+        }
+    }
+}
+
+/// One view's result.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ViewResult {
+    /// Scene of the panorama.
+    pub scene: String,
+    /// Index of the view within its panorama.
+    pub view: usize,
+    /// Horizontal field of view, degrees.
+    pub fov_deg: f64,
+    /// Tilt of the true gravity from "upright" (angle to (0, 0, −1)), degrees: the error of
+    /// always predicting upright.
+    pub upright_err_deg: f64,
+    /// Angle between the image-only estimate and the true gravity, degrees.
+    pub image_err_deg: f64,
+}
+
+/// A uniformly random rotation.
+fn random_rotation(rng: &mut SimRng) -> UnitQuaternion<f64> {
+    loop {
+        let q = Quaternion::new(
+            rng.gaussian(),
+            rng.gaussian(),
+            rng.gaussian(),
+            rng.gaussian(),
+        );
+        if q.norm() > 1e-6 {
+            return UnitQuaternion::from_quaternion(q);
+        }
+    }
+}
+
+/// The views of one panorama and their image-only errors.
+pub fn evaluate_panorama(
+    predictor: &Predictor,
+    pano: &Panorama,
+    index: u64,
+    opts: &ViewOptions,
+) -> Result<Vec<ViewResult>, PredictError> {
+    let mut rng = SimRng::new(opts.seed, 0x7669_6577_0000 + index);
+    let settings = RenderSettings {
+        supersample: 1,
+        blur_steps: 1,
+        ..RenderSettings::default()
+    };
+    let scene = scene_of(&pano.name);
+    let mut out = Vec::with_capacity(opts.views);
+    for view in 0..opts.views {
+        let (lo, hi) = opts.fov_deg;
+        let fov = lo + (hi - lo) * rng.uniform();
+        let f = opts.width as f64 / 2.0 / (fov.to_radians() / 2.0).tan();
+        let camera = Camera::centred_pinhole(opts.width, opts.height, f)
+            .map_err(|e| PredictError::Camera(e.to_string()))?;
+        let r = random_rotation(&mut rng);
+        let table = RayTable::new(&camera, 1, &mut rng);
+        let img = render(pano, &table, &r, &Vector3::zeros(), &settings, &mut rng);
+        let frame = RgbFrame {
+            width: opts.width,
+            height: opts.height,
+            data: img.into_raw(),
+        };
+        let feats = predictor.features(&frame, &predictor.remap_for(&camera)?)?;
+        let p = predict_features(&predictor.model, &feats, [0.0, 0.0, -1.0], false)?;
+        let g = gravity_label(&r);
+        let g = [g.x, g.y, g.z];
+        out.push(ViewResult {
+            scene: scene.clone(),
+            view,
+            fov_deg: fov,
+            upright_err_deg: angle_deg(&g, &[0.0, 0.0, -1.0]),
+            image_err_deg: angle_deg(&g, &p.g_img),
+        });
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn random_rotations_tilt_like_uniform_orientations() {
+        // Uniform on SO(3): the tilt of the gravity label is distributed as the angle of a
+        // uniform direction from a pole, mean 90°, P(tilt < 60°) = (1 − cos 60°)/2 = 1/4.
+        let mut rng = SimRng::new(3, 1);
+        let tilts: Vec<f64> = (0..20_000)
+            .map(|_| {
+                let g = gravity_label(&random_rotation(&mut rng));
+                angle_deg(&[g.x, g.y, g.z], &[0.0, 0.0, -1.0])
+            })
+            .collect();
+        let st = crate::stats::ErrorStats::of(&tilts);
+        let (mean, median) = (st.mean, st.median);
+        assert!(
+            (mean - 90.0).abs() < 1.0 && (median - 90.0).abs() < 1.5,
+            "{mean} {median}"
+        );
+        let below = tilts.iter().filter(|t| **t < 60.0).count() as f64 / tilts.len() as f64;
+        assert!((below - 0.25).abs() < 0.015, "{below}");
+    }
+}
