@@ -4,11 +4,11 @@
 //!
 //! Per panorama, `views` static frames (no motion blur) are rendered with a distortion-free
 //! camera of horizontal field of view uniform in `fov_deg`, at an orientation uniform on SO(3)
-//! (a normalized 4-D Gaussian quaternion), from one seeded stream per panorama; each goes
+//! ([`SimRng::rotation`]), from one seeded stream per panorama; each goes
 //! through the model's own preprocessing and backbone ([`Predictor`]) and its image-only
 //! estimate `g_img` is compared with the true gravity ([`gravity_label`]). The image head does
 //! not read the prior, so none is simulated.
-use gravcal_nostd::nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use gravcal_nostd::nalgebra::Vector3;
 use gravcal_nostd::sim::SimRng;
 
 use crate::backbone::camera::Camera;
@@ -61,21 +61,6 @@ pub struct ViewResult {
     pub image_err_deg: f64,
 }
 
-/// A uniformly random rotation.
-fn random_rotation(rng: &mut SimRng) -> UnitQuaternion<f64> {
-    loop {
-        let q = Quaternion::new(
-            rng.gaussian(),
-            rng.gaussian(),
-            rng.gaussian(),
-            rng.gaussian(),
-        );
-        if q.norm() > 1e-6 {
-            return UnitQuaternion::from_quaternion(q);
-        }
-    }
-}
-
 /// The views of one panorama and their image-only errors.
 pub fn evaluate_panorama(
     predictor: &Predictor,
@@ -97,7 +82,7 @@ pub fn evaluate_panorama(
         let f = opts.width as f64 / 2.0 / (fov.to_radians() / 2.0).tan();
         let camera = Camera::centred_pinhole(opts.width, opts.height, f)
             .map_err(|e| PredictError::Camera(e.to_string()))?;
-        let r = random_rotation(&mut rng);
+        let r = rng.rotation();
         let table = RayTable::new(&camera, 1, &mut rng);
         let img = render(pano, &table, &r, &Vector3::zeros(), &settings, &mut rng);
         let frame = RgbFrame {
@@ -125,13 +110,13 @@ mod tests {
     use super::*;
 
     #[test]
-    fn random_rotations_tilt_like_uniform_orientations() {
+    fn random_views_tilt_like_uniform_orientations() {
         // Uniform on SO(3): the tilt of the gravity label is distributed as the angle of a
         // uniform direction from a pole, mean 90°, P(tilt < 60°) = (1 − cos 60°)/2 = 1/4.
         let mut rng = SimRng::new(3, 1);
         let tilts: Vec<f64> = (0..20_000)
             .map(|_| {
-                let g = gravity_label(&random_rotation(&mut rng));
+                let g = gravity_label(&rng.rotation());
                 angle_deg(&[g.x, g.y, g.z], &[0.0, 0.0, -1.0])
             })
             .collect();
