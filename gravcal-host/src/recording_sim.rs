@@ -48,6 +48,9 @@ const STREAM_RECORDING: u64 = 0x7265_6364;
 pub enum MotionPreset {
     /// A phone in the hand, with the calibrated logging errors of [`SessionConfig::paper_mixed`].
     Handheld,
+    /// The phone's `Handheld` motion with every hold at a uniformly random attitude
+    /// ([`Profile::AnyPose`]), same logging errors: training views at any orientation.
+    AnyPose,
     /// Walking while looking at the phone, same logging errors.
     Walking,
     /// Multirotor cruise (flight-controller IMU, 5-20 ms camera ↔ IMU offset, forward-looking
@@ -62,8 +65,9 @@ pub enum MotionPreset {
 
 impl MotionPreset {
     /// All presets.
-    pub const ALL: [MotionPreset; 5] = [
+    pub const ALL: [MotionPreset; 6] = [
         MotionPreset::Handheld,
+        MotionPreset::AnyPose,
         MotionPreset::Walking,
         MotionPreset::Mav,
         MotionPreset::Fpv,
@@ -74,6 +78,7 @@ impl MotionPreset {
     pub fn name(self) -> &'static str {
         match self {
             MotionPreset::Handheld => "handheld",
+            MotionPreset::AnyPose => "any-pose",
             MotionPreset::Walking => "walking",
             MotionPreset::Mav => "mav",
             MotionPreset::Fpv => "fpv",
@@ -86,15 +91,17 @@ impl MotionPreset {
         let phone = SessionConfig::paper_mixed(seed);
         match self {
             MotionPreset::Mixed => phone,
-            MotionPreset::Handheld | MotionPreset::Walking => SessionConfig {
-                profile: if self == MotionPreset::Handheld {
-                    Profile::Handheld
-                } else {
-                    Profile::Walking
-                },
-                vehicle: None,
-                ..phone
-            },
+            MotionPreset::Handheld | MotionPreset::AnyPose | MotionPreset::Walking => {
+                SessionConfig {
+                    profile: match self {
+                        MotionPreset::Handheld => Profile::Handheld,
+                        MotionPreset::AnyPose => Profile::AnyPose,
+                        _ => Profile::Walking,
+                    },
+                    vehicle: None,
+                    ..phone
+                }
+            }
             MotionPreset::Mav | MotionPreset::Fpv => SessionConfig {
                 mount_perturbation_deg: (0.5, 2.0),
                 clock_offset_s: (0.005, 0.02),
@@ -122,7 +129,9 @@ impl std::str::FromStr for MotionPreset {
         Self::ALL
             .into_iter()
             .find(|p| p.name() == s)
-            .ok_or_else(|| format!("unknown profile `{s}` (handheld, walking, mav, fpv, mixed)"))
+            .ok_or_else(|| {
+                format!("unknown profile `{s}` (handheld, any-pose, walking, mav, fpv, mixed)")
+            })
     }
 }
 

@@ -300,6 +300,11 @@ pub enum Profile {
     /// (0.2–1.5 Hz, 0.05–0.3 m/s² per axis) and the lever arm of a wrist pivot 8 cm below and
     /// 2 cm behind the IMU (`α×r + ω×(ω×r)`, up to ~10 m/s² in flicks).
     Handheld,
+    /// `Handheld` motion (holds, pans, flicks, tremor, sway, lever arm), but every hold is at a
+    /// uniformly random attitude (Haar measure on SO(3)): a camera handled at any angle, upside
+    /// down or pointing at the floor or the sky, e.g. an inspection camera or a phone being
+    /// turned over. For training an image branch on views beyond how people hold phones.
+    AnyPose,
     /// Walking while looking at the phone: portrait tilted back 20–60° (landscape 15 %), cadence
     /// 1.7–2.1 steps/s. Vertical bounce 1.5–2.5 m/s² at the step frequency, heel-strike impacts
     /// (Gaussian pulses, σ 20–30 ms, peak 3–6 m/s² up and 40 % of that backwards; zero-mean
@@ -335,9 +340,10 @@ pub enum Profile {
 
 impl Profile {
     /// The names [`Profile::from_name`] accepts, for CLI help.
-    pub const NAMES: [&'static str; 8] = [
+    pub const NAMES: [&'static str; 9] = [
         "static",
         "handheld",
+        "any-pose",
         "walking",
         "mav-hover",
         "mav-cruise",
@@ -360,6 +366,8 @@ impl Profile {
             Profile::Static
         } else if is("handheld") {
             Profile::Handheld
+        } else if is("any-pose") {
+            Profile::AnyPose
         } else if is("walking") {
             Profile::Walking
         } else if is("mav-hover") {
@@ -383,6 +391,7 @@ impl Profile {
         match self {
             Profile::Static => "static",
             Profile::Handheld => "handheld",
+            Profile::AnyPose => "any-pose",
             Profile::Walking => "walking",
             Profile::MavHover => "mav-hover",
             Profile::MavCruise => "mav-cruise",
@@ -867,6 +876,8 @@ enum HumanMode {
 struct HumanGen {
     dt: f64,
     mixed: bool,
+    /// Every handheld hold at a uniformly random attitude ([`Profile::AnyPose`]).
+    any_pose: bool,
     mode: HumanMode,
     mode_until: f64,
     mv: Option<Move>,
@@ -896,10 +907,11 @@ fn portrait(heading: f64, tilt_back: f64) -> UnitQuaternion<f64> {
 }
 
 impl HumanGen {
-    fn new(dt: f64, mode: HumanMode, mixed: bool, rng: &mut SimRng) -> Self {
+    fn new(dt: f64, mode: HumanMode, mixed: bool, any_pose: bool, rng: &mut SimRng) -> Self {
         let mut g = Self {
             dt,
             mixed,
+            any_pose,
             mode,
             mode_until: f64::INFINITY,
             mv: None,
@@ -989,6 +1001,11 @@ impl HumanGen {
                     let delta = rng.unit_vector() * rng.range(0.4, 1.2);
                     self.mv = Some(Move::with_peak_rate(t, delta, rng.range(7.0, 13.0), 0.1));
                     self.pending_return = Some(-delta);
+                    return;
+                }
+                if self.any_pose {
+                    let delta = to(rng.rotation());
+                    self.mv = Some(Move::with_peak_rate(t, delta, rng.range(0.8, 2.5), 0.5));
                     return;
                 }
                 self.heading += rng.range(-0.7, 0.7);
@@ -1460,13 +1477,14 @@ impl ProfileTrajectory {
                     Generator::Still(still),
                 )
             }
-            Profile::Handheld | Profile::Walking | Profile::Mixed => {
+            Profile::Handheld | Profile::AnyPose | Profile::Walking | Profile::Mixed => {
                 let (mode, mixed) = match config.profile {
                     Profile::Walking => (HumanMode::Walking, false),
                     Profile::Mixed => (HumanMode::Handheld, true),
                     _ => (HumanMode::Handheld, false),
                 };
-                let h = HumanGen::new(dt, mode, mixed, &mut rng);
+                let any_pose = config.profile == Profile::AnyPose;
+                let h = HumanGen::new(dt, mode, mixed, any_pose, &mut rng);
                 (q_user.unwrap_or(human_default), Generator::Human(h))
             }
             Profile::MavHover | Profile::MavCruise | Profile::Fpv => {
@@ -1858,9 +1876,10 @@ mod tests {
         ]
     }
 
-    const ALL: [Profile; 8] = [
+    const ALL: [Profile; 9] = [
         Profile::Static,
         Profile::Handheld,
+        Profile::AnyPose,
         Profile::Walking,
         Profile::MavHover,
         Profile::MavCruise,
@@ -2140,6 +2159,7 @@ mod tests {
         // the linearly interpolated rate) and compare with the true orientation.
         for p in [
             Profile::Handheld,
+            Profile::AnyPose,
             Profile::Walking,
             Profile::Fpv,
             Profile::MavCruise,
@@ -2190,6 +2210,37 @@ mod tests {
             "upside-down holds: {y_down}"
         );
         assert!(max_rate > 5.0 && max_rate < 20.0, "flicks: {max_rate}");
+    }
+
+    #[test]
+    fn any_pose_holds_cover_the_sphere_uniformly() {
+        // Under the Haar measure the cosine of the angle between any body axis and world up is
+        // uniform on [-1, 1]: count it in four bins for body Z (the camera axis) and body Y
+        // (the image's up), over 20 minutes (~300 holds). Handheld, for contrast, points its
+        // long axis steeply down (cos < -0.5) about half as often.
+        let rate = 25.0;
+        let n = (1200.0 * rate) as usize;
+        let bins = |p: Profile| {
+            let mut z = [0usize; 4];
+            let mut y = [0usize; 4];
+            for s in sim(p, SensorModel::phone(), rate, 31).take(n) {
+                for (axis, b) in [(Vector3::z(), &mut z), (Vector3::y(), &mut y)] {
+                    let c = libm::cosf(tilt_deg(&s.q_body_to_world, axis).to_radians());
+                    b[(((c + 1.0) * 2.0) as usize).min(3)] += 1;
+                }
+            }
+            (z, y)
+        };
+        let (z, y) = bins(Profile::AnyPose);
+        for b in z.iter().chain(y.iter()) {
+            let f = *b as f32 / n as f32;
+            assert!((0.17..0.33).contains(&f), "cos bins: Z {z:?}, Y {y:?}");
+        }
+        let (_, y_hand) = bins(Profile::Handheld);
+        assert!(
+            y_hand[0] * 3 < y[0] * 2,
+            "handheld points down {y_hand:?} vs any-pose {y:?}"
+        );
     }
 
     #[test]

@@ -41,7 +41,7 @@ impl SensorPreset {
 /// `gravcal simulate-imu`: write a simulated IMU stream with its truth.
 #[derive(Args, Debug)]
 pub struct SimulateImuArgs {
-    /// Motion profile: static, handheld, walking, mav-hover, mav-cruise, fpv, mixed, bursts.
+    /// Motion profile: static, handheld, any-pose, walking, mav-hover, mav-cruise, fpv, mixed, bursts.
     #[arg(long, default_value = "handheld")]
     pub profile: String,
     /// Duration, seconds.
@@ -128,7 +128,7 @@ pub struct SimulateArgs {
     /// Seed of every random process.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Motion and logging model: handheld, walking, mav, fpv, mixed.
+    /// Motion and logging model: handheld, any-pose, walking, mav, fpv, mixed.
     #[arg(long, default_value = "mixed")]
     pub profile: String,
     /// Output layout.
