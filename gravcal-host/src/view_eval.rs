@@ -4,7 +4,8 @@
 //!
 //! Per panorama, `views` static frames (no motion blur) are rendered with a distortion-free
 //! camera of horizontal field of view uniform in `fov_deg`, at an orientation uniform on SO(3)
-//! ([`SimRng::rotation`]), from one seeded stream per panorama; each goes
+//! ([`SimRng::rotation`]), from one seeded stream per panorama, keyed by the panorama's name
+//! (so a scene gets the same views whatever other panoramas are listed with it); each goes
 //! through the model's own preprocessing and backbone ([`Predictor`]) and its image-only
 //! estimate `g_img` is compared with the true gravity ([`gravity_label`]). The image head does
 //! not read the prior, so none is simulated.
@@ -61,14 +62,21 @@ pub struct ViewResult {
     pub image_err_deg: f64,
 }
 
-/// The views of one panorama and their image-only errors.
+/// The random stream of a panorama's views: the first 8 bytes of the SHA-256 of its name.
+fn stream_of(name: &str) -> u64 {
+    use sha2::{Digest, Sha256};
+    let d = Sha256::digest(name.as_bytes());
+    u64::from_le_bytes(d[..8].try_into().expect("a SHA-256 has 32 bytes"))
+}
+
+/// The views of one panorama and their image-only errors. The views depend on `opts` and
+/// `pano.name` only.
 pub fn evaluate_panorama(
     predictor: &Predictor,
     pano: &Panorama,
-    index: u64,
     opts: &ViewOptions,
 ) -> Result<Vec<ViewResult>, PredictError> {
-    let mut rng = SimRng::new(opts.seed, 0x7669_6577_0000 + index);
+    let mut rng = SimRng::new(opts.seed, stream_of(&pano.name));
     let settings = RenderSettings {
         supersample: 1,
         blur_steps: 1,

@@ -5,6 +5,7 @@ mod common;
 use gravcal_host::backbone::assets::Assets;
 use gravcal_host::backbone::runtime::{Backbone, RuntimeOptions};
 use gravcal_host::model::{Model, default_model_dir};
+use gravcal_host::panorama::Panorama;
 use gravcal_host::predict::Predictor;
 use gravcal_host::view_eval::{ViewOptions, evaluate_panorama};
 
@@ -32,13 +33,17 @@ fn views_are_seeded_and_scored() {
         height: 72,
         fov_deg: (60.0, 70.0),
     };
-    let a = evaluate_panorama(&predictor, &pano, 0, &opts).unwrap();
+    let a = evaluate_panorama(&predictor, &pano, &opts).unwrap();
     assert_eq!(a.len(), 4);
-    assert_eq!(a, evaluate_panorama(&predictor, &pano, 0, &opts).unwrap());
-    assert_ne!(
-        a,
-        evaluate_panorama(&predictor, &pano, 1, &opts).unwrap(),
-        "each panorama draws its own views"
+    assert_eq!(a, evaluate_panorama(&predictor, &pano, &opts).unwrap());
+    let other = Panorama {
+        name: "other".into(),
+        ..pano.clone()
+    };
+    let b = evaluate_panorama(&predictor, &other, &opts).unwrap();
+    assert!(
+        a.iter().zip(&b).all(|(x, y)| x.fov_deg != y.fov_deg),
+        "each panorama draws its own views, keyed by its name"
     );
     for (i, r) in a.iter().enumerate() {
         assert_eq!((r.view, r.scene.as_str()), (i, "scene"));

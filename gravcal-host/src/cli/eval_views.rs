@@ -96,9 +96,7 @@ pub fn run(a: &EvalViewsArgs) -> Result<(), String> {
     for (i, f) in files.iter().enumerate() {
         let pano = Panorama::load(f).map_err(|e| format!("{}: {e}", f.display()))?;
         eprintln!("eval-views: {} ({}/{})", pano.name, i + 1, files.len());
-        all.extend(
-            evaluate_panorama(&predictor, &pano, i as u64, &opts).map_err(|e| e.to_string())?,
-        );
+        all.extend(evaluate_panorama(&predictor, &pano, &opts).map_err(|e| e.to_string())?);
     }
     if let Some(out) = &a.out {
         write_atomic(out, |w| {
