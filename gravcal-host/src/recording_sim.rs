@@ -130,7 +130,8 @@ impl std::str::FromStr for MotionPreset {
             .into_iter()
             .find(|p| p.name() == s)
             .ok_or_else(|| {
-                format!("unknown profile `{s}` (handheld, any-pose, walking, mav, fpv, mixed)")
+                let names: Vec<&str> = Self::ALL.iter().map(|p| p.name()).collect();
+                format!("unknown profile `{s}` ({})", names.join(", "))
             })
     }
 }
@@ -584,7 +585,11 @@ mod tests {
         for p in MotionPreset::ALL {
             assert_eq!(p.name().parse::<MotionPreset>().unwrap(), p);
         }
-        assert!("boat".parse::<MotionPreset>().is_err());
+        let err = "boat".parse::<MotionPreset>().unwrap_err();
+        assert_eq!(
+            err,
+            "unknown profile `boat` (handheld, any-pose, walking, mav, fpv, mixed)"
+        );
         let spec = RecordingSpec {
             frames: 10_000_000,
             ..RecordingSpec::default()
