@@ -176,6 +176,10 @@ pub struct BenchArgs {
     /// `conv_nhwc` rewrite (the default), for comparison.
     #[arg(long)]
     pub nchw: bool,
+    /// Run tract's own lowering of the depthwise and stem convolutions (and separate ReLU6
+    /// passes) instead of GravCal's channel-last ops, for comparison.
+    #[arg(long)]
+    pub tract_kernels: bool,
     #[command(flatten)]
     pub backbone: BackboneArg,
 }
@@ -408,6 +412,7 @@ pub fn bench(args: BenchArgs) -> Result<(), CliError> {
     let manifest = Manifest::for_model(&path)?;
     let layout = RuntimeOptions {
         nhwc: !args.nchw,
+        gravcal_kernels: !args.tract_kernels,
         ..RuntimeOptions::default()
     };
     if args.profile {

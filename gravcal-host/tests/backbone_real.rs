@@ -61,10 +61,7 @@ fn onnx_features_match_direct_reference() {
         input_width: 64,
         ..Manifest::lite0()
     };
-    let bb = Backbone::load_with_manifest(&onnx, manifest, RuntimeOptions::default()).unwrap();
-    assert_eq!(bb.feature_dim(), 1280);
     let input = common::pseudo_random_input(3 * 64 * 64, 42);
-    let out = bb.run(&input).unwrap();
     let (feat_ref, logits_ref) = net.forward_reference(&input, 64, 64);
     let max_diff = |a: &[f32], b: &[f32]| {
         a.iter()
@@ -72,11 +69,61 @@ fn onnx_features_match_direct_reference() {
             .map(|(x, y)| (x - y).abs())
             .fold(0.0f32, f32::max)
     };
-    let df = max_diff(&out.features[0], &feat_ref);
-    let dl = max_diff(&out.logits.as_ref().unwrap()[0], &logits_ref);
-    eprintln!("max |tract - reference|: features {df:e}, logits {dl:e}");
-    assert!(df < 1e-4, "features differ by {df}");
-    assert!(dl < 1e-3, "logits differ by {dl}");
+    // The default plan (GravCal's channel-last depthwise op with ReLU6 fused), tract's own
+    // depthwise convolution, and the default at batch 2 (a batch axis tract keeps).
+    for (label, options) in [
+        ("default", RuntimeOptions::default()),
+        (
+            "tract kernels",
+            RuntimeOptions {
+                gravcal_kernels: false,
+                ..RuntimeOptions::default()
+            },
+        ),
+        (
+            "batch 2",
+            RuntimeOptions {
+                batch: 2,
+                ..RuntimeOptions::default()
+            },
+        ),
+    ] {
+        let bb = Backbone::load_with_manifest(&onnx, manifest.clone(), options).unwrap();
+        assert_eq!(bb.feature_dim(), 1280);
+        // All 16 depthwise convolutions and the stem replaced, each with its ReLU6 folded in.
+        let ours: Vec<String> = bb
+            .plan()
+            .model()
+            .nodes()
+            .iter()
+            .filter(|n| n.op().name().starts_with("Gravcal"))
+            .map(|n| format!("{} {}", n.op().name(), n.op().info().unwrap().join(" ")))
+            .collect();
+        let want = if options.gravcal_kernels { 17 } else { 0 };
+        assert_eq!(ours.len(), want, "{label}: {ours:?}");
+        assert!(
+            ours.iter().all(|i| i.contains("clamp Some((0.0, 6.0))")),
+            "{label}: {ours:?}"
+        );
+        assert_eq!(
+            ours.iter()
+                .filter(|i| i.starts_with("GravcalStemConv"))
+                .count(),
+            usize::from(options.gravcal_kernels),
+            "{label}: {ours:?}"
+        );
+        let batch: Vec<f32> = (0..options.batch)
+            .flat_map(|_| input.iter().copied())
+            .collect();
+        let out = bb.run(&batch).unwrap();
+        for (feat, logits) in out.features.iter().zip(out.logits.as_ref().unwrap()) {
+            let df = max_diff(feat, &feat_ref);
+            let dl = max_diff(logits, &logits_ref);
+            eprintln!("{label}: max |tract - reference|: features {df:e}, logits {dl:e}");
+            assert!(df < 1e-4, "{label}: features differ by {df}");
+            assert!(dl < 1e-3, "{label}: logits differ by {dl}");
+        }
+    }
     assert!(
         feat_ref.iter().any(|v| *v > 0.01),
         "features are not all zero"

@@ -19,6 +19,8 @@
 pub mod assets;
 pub mod bench;
 pub mod camera;
+pub mod clamp_fusion;
+pub mod depthwise;
 pub mod efficientnet;
 pub mod finetuned_tail;
 pub mod image_input;
@@ -26,4 +28,5 @@ pub mod manifest;
 pub mod onnx_writer;
 pub mod remap;
 pub mod runtime;
+pub mod stem_conv;
 pub mod torch_checkpoint;

@@ -11,6 +11,7 @@ use std::sync::Arc;
 use tract_onnx::prelude::*;
 
 use super::manifest::{Manifest, ManifestError};
+use super::{clamp_fusion, depthwise, stem_conv};
 
 /// Why a backbone could not be loaded or run.
 #[derive(Debug, thiserror::Error)]
@@ -47,6 +48,10 @@ pub struct RuntimeOptions {
     /// Run convolutions channel-last: tract's `conv_nhwc` rewrite before optimization.
     /// Default on: it makes tract's depthwise convolutions 2-3× faster (see BACKBONE.md).
     pub nhwc: bool,
+    /// With `nhwc`: run depthwise convolutions as [`depthwise::DepthwiseNhwc`] and the stem as
+    /// [`stem_conv::StemConv`] (AVX-512 / AVX2 + FMA picked at run time, ReLU6 fused) instead
+    /// of tract's lowerings. Default on.
+    pub gravcal_kernels: bool,
 }
 
 impl Default for RuntimeOptions {
@@ -55,6 +60,7 @@ impl Default for RuntimeOptions {
             batch: 1,
             threads: 1,
             nhwc: true,
+            gravcal_kernels: true,
         }
     }
 }
@@ -164,6 +170,10 @@ impl Backbone {
         typed.declutter().map_err(&err)?;
         if options.nhwc {
             use tract_onnx::tract_core::transform::get_transform;
+            if options.gravcal_kernels {
+                depthwise::substitute_depthwise(&mut typed).map_err(&err)?;
+                stem_conv::substitute_stems(&mut typed).map_err(&err)?;
+            }
             let t =
                 get_transform("conv_nhwc")
                     .map_err(&err)?
@@ -173,6 +183,9 @@ impl Backbone {
                     })?;
             t.transform(&mut typed).map_err(&err)?;
             typed.declutter().map_err(&err)?;
+            if options.gravcal_kernels {
+                clamp_fusion::fuse_clamps(&mut typed).map_err(&err)?;
+            }
         }
         typed.optimize().map_err(&err)?;
         Ok(typed)
