@@ -90,7 +90,9 @@ fn onnx_features_match_direct_reference() {
     ] {
         let bb = Backbone::load_with_manifest(&onnx, manifest.clone(), options).unwrap();
         assert_eq!(bb.feature_dim(), 1280);
-        // All 16 depthwise convolutions and the stem replaced, each with its ReLU6 folded in.
+        // All 16 depthwise convolutions, the stem and the 32 1×1 convolutions replaced; the
+        // ReLU6 of the first two kinds and of the 16 expansion and the head convolutions
+        // folded in, and the 9 residual adds into the projection before them.
         let ours: Vec<String> = bb
             .plan()
             .model()
@@ -99,12 +101,16 @@ fn onnx_features_match_direct_reference() {
             .filter(|n| n.op().name().starts_with("Gravcal"))
             .map(|n| format!("{} {}", n.op().name(), n.op().info().unwrap().join(" ")))
             .collect();
-        let want = if options.gravcal_kernels { 17 } else { 0 };
-        assert_eq!(ours.len(), want, "{label}: {ours:?}");
-        assert!(
-            ours.iter().all(|i| i.contains("clamp Some((0.0, 6.0))")),
+        let count = |pat: &str| ours.iter().filter(|i| i.contains(pat)).count();
+        let on = usize::from(options.gravcal_kernels);
+        assert_eq!(ours.len(), 49 * on, "{label}: {ours:?}");
+        assert_eq!(count("GravcalPointwiseNhwc"), 32 * on, "{label}: {ours:?}");
+        assert_eq!(
+            count("clamp Some((0.0, 6.0))"),
+            33 * on,
             "{label}: {ours:?}"
         );
+        assert_eq!(count("residual true"), 9 * on, "{label}: {ours:?}");
         assert_eq!(
             ours.iter()
                 .filter(|i| i.starts_with("GravcalStemConv"))

@@ -9,7 +9,7 @@
 //! portable (other CPUs run a plain loop). The clamp that follows every depthwise convolution of
 //! EfficientNet-Lite (ReLU6) is applied before the store instead of in a separate pass.
 //!
-//! The rewrite ([`substitute_depthwise`], then [`super::clamp_fusion::fuse_clamps`]) works on the typed model: a
+//! The rewrite ([`substitute_depthwise`], then [`super::epilogue_fusion::fuse_epilogues`]) works on the typed model: a
 //! depthwise `Conv` (group = input channels = output channels, constant kernel and bias,
 //! concrete shapes, f32) on NCHW data becomes `Move(C → last)`, [`DepthwiseNhwc`],
 //! `Move(last → C)`; tract's declutter then cancels the moves against those of the
@@ -22,6 +22,8 @@ use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::*;
 use tract_onnx::tract_core::ops::cnn::Conv;
 use tract_onnx::tract_core::ops::nn::DataFormat;
+
+use super::pointwise::constant_f32;
 
 /// Depthwise 2-D convolution of `[N, H, W, C]` f32 data, optionally clamped to `[lo, hi]`.
 #[derive(Debug, Clone)]
@@ -437,14 +439,11 @@ fn depthwise_of(model: &TypedModel, node: &TypedNode) -> TractResult<Option<Dept
         return Ok(None);
     }
     let (Some(kernel), Some(bias)) = (
-        model.outlet_fact(node.inputs[1])?.konst.clone(),
-        model.outlet_fact(node.inputs[2])?.konst.clone(),
+        constant_f32(model, node.inputs[1])?,
+        constant_f32(model, node.inputs[2])?,
     ) else {
         return Ok(None);
     };
-    if kernel.datum_type() != f32::datum_type() || bias.datum_type() != f32::datum_type() {
-        return Ok(None);
-    }
     let (kh, kw) = (spec.kernel_shape[0], spec.kernel_shape[1]);
     // [group, 1, kh·kw]: channel-major; the op wants tap-major.
     let k = conv.kernel_fmt.kernel_as_group_o_ihw(&kernel, conv.group)?;
@@ -476,7 +475,7 @@ fn depthwise_of(model: &TypedModel, node: &TypedNode) -> TractResult<Option<Dept
     Ok(DepthwiseNhwc::new(taps, bias, geometry))
 }
 
-/// Replaces every depthwise convolution [`depthwise_of`] accepts by `Move`, [`DepthwiseNhwc`],
+/// Replaces every depthwise convolution `depthwise_of` accepts by `Move`, [`DepthwiseNhwc`],
 /// `Move`. Returns how many it replaced. Run it on the decluttered typed model, before
 /// tract's `conv_nhwc` transform and optimization.
 pub fn substitute_depthwise(model: &mut TypedModel) -> TractResult<usize> {

@@ -11,6 +11,10 @@
 //! | [`onnx_writer`] | the ONNX graph with tract's protobuf types |
 //! | [`manifest`] | input size, normalization and output names of a backbone file |
 //! | [`runtime`] | loading and running a backbone with tract |
+//! | [`pointwise`] | GravCal's channel-last 1×1 convolution op in the tract plan |
+//! | [`depthwise`] | GravCal's channel-last depthwise convolution op |
+//! | [`stem_conv`] | GravCal's few-channel stem convolution op (NCHW in, channel-last out) |
+//! | [`epilogue_fusion`] | ReLU6 and residual adds folded into those ops |
 //! | [`assets`] | the cache directory, pip download, sha256 pin, conversion on first use |
 //! | [`camera`] | pinhole, radial-tangential and equidistant camera models |
 //! | [`remap`] | the precomputed remap table raw frame → normalized 224×224 input |
@@ -19,13 +23,14 @@
 pub mod assets;
 pub mod bench;
 pub mod camera;
-pub mod clamp_fusion;
 pub mod depthwise;
 pub mod efficientnet;
+pub mod epilogue_fusion;
 pub mod finetuned_tail;
 pub mod image_input;
 pub mod manifest;
 pub mod onnx_writer;
+pub mod pointwise;
 pub mod remap;
 pub mod runtime;
 pub mod stem_conv;

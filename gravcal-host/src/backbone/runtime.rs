@@ -11,7 +11,7 @@ use std::sync::Arc;
 use tract_onnx::prelude::*;
 
 use super::manifest::{Manifest, ManifestError};
-use super::{clamp_fusion, depthwise, stem_conv};
+use super::{depthwise, epilogue_fusion, pointwise, stem_conv};
 
 /// Why a backbone could not be loaded or run.
 #[derive(Debug, thiserror::Error)]
@@ -48,9 +48,10 @@ pub struct RuntimeOptions {
     /// Run convolutions channel-last: tract's `conv_nhwc` rewrite before optimization.
     /// Default on: it makes tract's depthwise convolutions 2-3× faster (see BACKBONE.md).
     pub nhwc: bool,
-    /// With `nhwc`: run depthwise convolutions as [`depthwise::DepthwiseNhwc`] and the stem as
-    /// [`stem_conv::StemConv`] (AVX-512 / AVX2 + FMA picked at run time, ReLU6 fused) instead
-    /// of tract's lowerings. Default on.
+    /// With `nhwc`: run the convolutions as GravCal's channel-last ops — 1×1 as
+    /// [`pointwise::PointwiseNhwc`], depthwise as [`depthwise::DepthwiseNhwc`], a few-channel
+    /// stem as [`stem_conv::StemConv`] (AVX-512 / AVX2 + FMA picked at run time; ReLU6 and
+    /// residual adds fused by [`epilogue_fusion`]) — instead of tract's lowerings. Default on.
     pub gravcal_kernels: bool,
 }
 
@@ -167,13 +168,17 @@ impl Backbone {
         outputs.extend(manifest.logits_output.clone());
         model.select_outputs_by_name(&outputs).map_err(&err)?;
         let mut typed = model.into_typed().map_err(&err)?;
+        let ours = options.nhwc && options.gravcal_kernels;
+        if ours {
+            // Before the first declutter, which turns 1×1 convolutions into einsums and moves
+            // layouts around: here every convolution is still the ONNX file's NCHW `Conv`.
+            depthwise::substitute_depthwise(&mut typed).map_err(&err)?;
+            stem_conv::substitute_stems(&mut typed).map_err(&err)?;
+            pointwise::substitute_pointwise(&mut typed).map_err(&err)?;
+        }
         typed.declutter().map_err(&err)?;
         if options.nhwc {
             use tract_onnx::tract_core::transform::get_transform;
-            if options.gravcal_kernels {
-                depthwise::substitute_depthwise(&mut typed).map_err(&err)?;
-                stem_conv::substitute_stems(&mut typed).map_err(&err)?;
-            }
             let t =
                 get_transform("conv_nhwc")
                     .map_err(&err)?
@@ -183,8 +188,8 @@ impl Backbone {
                     })?;
             t.transform(&mut typed).map_err(&err)?;
             typed.declutter().map_err(&err)?;
-            if options.gravcal_kernels {
-                clamp_fusion::fuse_clamps(&mut typed).map_err(&err)?;
+            if ours {
+                epilogue_fusion::fuse_epilogues(&mut typed).map_err(&err)?;
             }
         }
         typed.optimize().map_err(&err)?;

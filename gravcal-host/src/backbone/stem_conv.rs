@@ -18,6 +18,8 @@ use tract_onnx::tract_core::internal::*;
 use tract_onnx::tract_core::ops::cnn::Conv;
 use tract_onnx::tract_core::ops::nn::DataFormat;
 
+use super::pointwise::constant_f32;
+
 /// Convolutions with more input channels than this are left to tract's matrix products.
 pub const MAX_INPUT_CHANNELS: usize = 4;
 
@@ -430,14 +432,11 @@ fn stem_of(model: &TypedModel, node: &TypedNode) -> TractResult<Option<StemConv>
         return Ok(None);
     }
     let (Some(kernel), Some(bias)) = (
-        model.outlet_fact(node.inputs[1])?.konst.clone(),
-        model.outlet_fact(node.inputs[2])?.konst.clone(),
+        constant_f32(model, node.inputs[1])?,
+        constant_f32(model, node.inputs[2])?,
     ) else {
         return Ok(None);
     };
-    if kernel.datum_type() != f32::datum_type() || bias.datum_type() != f32::datum_type() {
-        return Ok(None);
-    }
     let (kh, kw) = (spec.kernel_shape[0], spec.kernel_shape[1]);
     let taps = c * kh * kw;
     // [1, O, C·kh·kw], output-major; the op wants tap-major.
@@ -471,7 +470,7 @@ fn stem_of(model: &TypedModel, node: &TypedNode) -> TractResult<Option<StemConv>
     Ok(StemConv::new(weights, bias, geometry))
 }
 
-/// Replaces every convolution [`stem_of`] accepts by [`StemConv`] (channel-last output) and a
+/// Replaces every convolution `stem_of` accepts by [`StemConv`] (channel-last output) and a
 /// `Move` back to channels-first. Returns how many it replaced. Run it on the decluttered typed
 /// model, before tract's `conv_nhwc` transform and optimization.
 pub fn substitute_stems(model: &mut TypedModel) -> TractResult<usize> {
