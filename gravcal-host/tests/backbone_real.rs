@@ -69,6 +69,7 @@ fn onnx_features_match_direct_reference() {
             .map(|(x, y)| (x - y).abs())
             .fold(0.0f32, f32::max)
     };
+    let mut first_features: Option<Vec<f32>> = None;
     // The default plan (GravCal's channel-last depthwise op with ReLU6 fused), tract's own
     // depthwise convolution, and the default at batch 2 (a batch axis tract keeps).
     for (label, options) in [
@@ -84,6 +85,14 @@ fn onnx_features_match_direct_reference() {
             "batch 2",
             RuntimeOptions {
                 batch: 2,
+                ..RuntimeOptions::default()
+            },
+        ),
+        (
+            "batch 2, 2 threads",
+            RuntimeOptions {
+                batch: 2,
+                threads: 2,
                 ..RuntimeOptions::default()
             },
         ),
@@ -122,6 +131,14 @@ fn onnx_features_match_direct_reference() {
             .flat_map(|_| input.iter().copied())
             .collect();
         let out = bb.run(&batch).unwrap();
+        // GravCal's ops compute each output value the same way however the work is split
+        // over images and threads.
+        if options.gravcal_kernels {
+            let first = first_features.get_or_insert_with(|| out.features[0].clone());
+            for f in &out.features {
+                assert_eq!(f, first, "{label}: features depend on batch or threads");
+            }
+        }
         for (feat, logits) in out.features.iter().zip(out.logits.as_ref().unwrap()) {
             let df = max_diff(feat, &feat_ref);
             let dl = max_diff(logits, &logits_ref);

@@ -90,8 +90,9 @@ impl DepthwiseNhwc {
         self.geometry
     }
 
-    /// Runs on `batch` images, `input` `[batch, H, W, C]`, `output` `[batch, OH, OW, C]`.
-    pub fn run(&self, input: &[f32], output: &mut [f32], batch: usize) {
+    /// Runs on `batch` images, `input` `[batch, H, W, C]`, `output` `[batch, OH, OW, C]`;
+    /// errors when the lengths do not match.
+    pub fn run(&self, input: &[f32], output: &mut [f32], batch: usize) -> TractResult<()> {
         #[cfg(target_arch = "x86_64")]
         {
             if std::arch::is_x86_feature_detected!("avx512f") {
@@ -106,7 +107,33 @@ impl DepthwiseNhwc {
         self.run_with(input, output, batch, Kernel::Portable)
     }
 
-    fn run_with(&self, input: &[f32], output: &mut [f32], batch: usize, kernel: Kernel) {
+    fn run_with(
+        &self,
+        input: &[f32],
+        output: &mut [f32],
+        batch: usize,
+        kernel: Kernel,
+    ) -> TractResult<()> {
+        let g = &self.geometry;
+        let (ih, iw) = g.input;
+        let (oh, ow) = g.output;
+        let c = g.channels;
+        ensure!(input.len() == batch * ih * iw * c, "depthwise input length");
+        ensure!(
+            output.len() == batch * oh * ow * c,
+            "depthwise output length"
+        );
+        // Output rows split over the run's tract executor (one thread unless the backbone
+        // was loaded with more); each row's values do not depend on the split.
+        let work = output.len() * g.kernel.0 * g.kernel.1;
+        tract_linalg::multithread::par_chunks_mut(output, ow * c, work, |first, chunk| {
+            self.rows(input, first, chunk, kernel);
+            Ok(())
+        })
+    }
+
+    /// Output rows `first..` (counted over the batch) into `chunk`.
+    fn rows(&self, input: &[f32], first: usize, chunk: &mut [f32], kernel: Kernel) {
         let g = &self.geometry;
         let (ih, iw) = g.input;
         let (oh, ow) = g.output;
@@ -114,58 +141,54 @@ impl DepthwiseNhwc {
         let (sh, sw) = g.stride;
         let (ph, pw) = g.pad_before;
         let c = g.channels;
-        assert_eq!(input.len(), batch * ih * iw * c, "depthwise input length");
-        assert_eq!(output.len(), batch * oh * ow * c, "depthwise output length");
         let (lo, hi) = self.clamp.unwrap_or((f32::NEG_INFINITY, f32::INFINITY));
         // (input offset, tap offset) of every in-bounds tap, relative to the output point's
         // window origin; equal for every point of a run with the same column window.
         let mut list: Vec<(usize, usize)> = Vec::with_capacity(kh * kw);
-        for n in 0..batch {
+        for (i, out_row) in chunk.chunks_exact_mut(ow * c).enumerate() {
+            let (n, oy) = ((first + i) / oh, (first + i) % oh);
             let image = &input[n * ih * iw * c..(n + 1) * ih * iw * c];
-            for oy in 0..oh {
-                let (ky0, ky1) = valid_taps(oy, sh, ph, kh, ih);
-                let mut ox = 0;
-                while ox < ow {
-                    // The run of output columns sharing this column window.
-                    let (kx0, kx1) = valid_taps(ox, sw, pw, kw, iw);
-                    let mut end = ox + 1;
-                    while end < ow && valid_taps(end, sw, pw, kw, iw) == (kx0, kx1) {
-                        end += 1;
-                    }
-                    list.clear();
-                    for ky in ky0..ky1 {
-                        for kx in kx0..kx1 {
-                            // Row oy·sh + ky − ph; the first column of the window,
-                            // ox·sw + kx0 − pw, is the run's shift.
-                            let row = oy * sh + ky - ph;
-                            list.push(((row * iw + kx - kx0) * c, (ky * kw + kx) * c));
-                        }
-                    }
-                    let o = ((n * oh + oy) * ow + ox) * c;
-                    let run = Run {
-                        image,
-                        taps: &self.taps,
-                        bias: &self.bias,
-                        list: &list,
-                        // `valid_taps` makes ox·sw + kx0 ≥ pw.
-                        shift: (ox * sw + kx0 - pw) * c,
-                        step: sw * c,
-                        lo,
-                        hi,
-                    };
-                    let out = &mut output[o..o + (end - ox) * c];
-                    match kernel {
-                        // SAFETY (both): `run` checked the CPU features; every tap in `list`
-                        // is in bounds for every point of the run, so `c` values are readable
-                        // at each offset.
-                        #[cfg(target_arch = "x86_64")]
-                        Kernel::Avx512 => unsafe { run_avx512(&run, out, c) },
-                        #[cfg(target_arch = "x86_64")]
-                        Kernel::Avx2 => unsafe { run_avx2(&run, out, c) },
-                        Kernel::Portable => run_portable(&run, out, c),
-                    }
-                    ox = end;
+            let (ky0, ky1) = valid_taps(oy, sh, ph, kh, ih);
+            let mut ox = 0;
+            while ox < ow {
+                // The run of output columns sharing this column window.
+                let (kx0, kx1) = valid_taps(ox, sw, pw, kw, iw);
+                let mut end = ox + 1;
+                while end < ow && valid_taps(end, sw, pw, kw, iw) == (kx0, kx1) {
+                    end += 1;
                 }
+                list.clear();
+                for ky in ky0..ky1 {
+                    for kx in kx0..kx1 {
+                        // Row oy·sh + ky − ph; the first column of the window,
+                        // ox·sw + kx0 − pw, is the run's shift.
+                        let row = oy * sh + ky - ph;
+                        list.push(((row * iw + kx - kx0) * c, (ky * kw + kx) * c));
+                    }
+                }
+                let run = Run {
+                    image,
+                    taps: &self.taps,
+                    bias: &self.bias,
+                    list: &list,
+                    // `valid_taps` makes ox·sw + kx0 ≥ pw.
+                    shift: (ox * sw + kx0 - pw) * c,
+                    step: sw * c,
+                    lo,
+                    hi,
+                };
+                let out = &mut out_row[ox * c..end * c];
+                match kernel {
+                    // SAFETY (both): `run` checked the CPU features; every tap in `list` is
+                    // in bounds for every point of the run, so `c` values are readable at
+                    // each offset.
+                    #[cfg(target_arch = "x86_64")]
+                    Kernel::Avx512 => unsafe { run_avx512(&run, out, c) },
+                    #[cfg(target_arch = "x86_64")]
+                    Kernel::Avx2 => unsafe { run_avx2(&run, out, c) },
+                    Kernel::Portable => run_portable(&run, out, c),
+                }
+                ox = end;
             }
         }
     }
@@ -368,7 +391,7 @@ impl EvalOp for DepthwiseNhwc {
         let slice = view
             .as_slice_mut()
             .ok_or_else(|| format_err!("depthwise output is not contiguous"))?;
-        self.run(input, slice, batch);
+        self.run(input, slice, batch)?;
         Ok(tvec!(out.into_tvalue()))
     }
 
@@ -610,7 +633,7 @@ mod tests {
             eprintln!("kernels tested here: {kernels:?}");
             for kernel in kernels {
                 let mut got = vec![f32::NAN; batch * oh * ow * c];
-                op.run_with(&input, &mut got, batch, kernel);
+                op.run_with(&input, &mut got, batch, kernel).unwrap();
                 let worst = got
                     .iter()
                     .zip(&want)

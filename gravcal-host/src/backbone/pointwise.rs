@@ -106,8 +106,9 @@ impl PointwiseNhwc {
         self.residual
     }
 
-    /// Runs on `pixels` rows: `x` `[pixels, K]`, `residual` and `out` `[pixels, O]`.
-    pub fn run(&self, x: &[f32], residual: Option<&[f32]>, out: &mut [f32]) {
+    /// Runs on `pixels` rows: `x` `[pixels, K]`, `residual` and `out` `[pixels, O]`; errors
+    /// when the lengths do not match.
+    pub fn run(&self, x: &[f32], residual: Option<&[f32]>, out: &mut [f32]) -> TractResult<()> {
         #[cfg(target_arch = "x86_64")]
         {
             if std::arch::is_x86_feature_detected!("avx512f") {
@@ -122,30 +123,43 @@ impl PointwiseNhwc {
         self.run_with(x, residual, out, Kernel::Portable)
     }
 
-    fn run_with(&self, x: &[f32], residual: Option<&[f32]>, out: &mut [f32], kernel: Kernel) {
+    fn run_with(
+        &self,
+        x: &[f32],
+        residual: Option<&[f32]>,
+        out: &mut [f32],
+        kernel: Kernel,
+    ) -> TractResult<()> {
         let (k, o) = (self.in_channels, self.out_channels);
         let pixels = x.len() / k;
-        assert_eq!(x.len(), pixels * k, "pointwise input length");
-        assert_eq!(out.len(), pixels * o, "pointwise output length");
-        assert_eq!(
-            residual.map(<[f32]>::len),
-            self.residual.then_some(pixels * o),
+        ensure!(x.len() == pixels * k, "pointwise input length");
+        ensure!(out.len() == pixels * o, "pointwise output length");
+        ensure!(
+            residual.map(<[f32]>::len) == self.residual.then_some(pixels * o),
             "pointwise residual length"
         );
-        let rows = Rows {
-            x,
-            residual,
-            out,
-            pixels,
-        };
-        match kernel {
-            // SAFETY (both): `run` checked the CPU features; the lengths are checked above.
-            #[cfg(target_arch = "x86_64")]
-            Kernel::Avx512 => unsafe { self.rows_avx512(rows) },
-            #[cfg(target_arch = "x86_64")]
-            Kernel::Avx2 => unsafe { self.rows_avx2(rows) },
-            Kernel::Portable => self.rows_portable(rows),
-        }
+        // Pixels split over the run's tract executor (one thread unless the backbone was
+        // loaded with more); each pixel's values do not depend on the split.
+        let work = out.len() * k;
+        tract_linalg::multithread::par_chunks_mut(out, o, work, |first, chunk| {
+            let n = chunk.len() / o;
+            let rows = Rows {
+                x: &x[first * k..(first + n) * k],
+                residual: residual.map(|r| &r[first * o..(first + n) * o]),
+                out: chunk,
+                pixels: n,
+            };
+            match kernel {
+                // SAFETY (both): `run` checked the CPU features; the lengths are checked
+                // above and the slices cut to the chunk.
+                #[cfg(target_arch = "x86_64")]
+                Kernel::Avx512 => unsafe { self.rows_avx512(rows) },
+                #[cfg(target_arch = "x86_64")]
+                Kernel::Avx2 => unsafe { self.rows_avx2(rows) },
+                Kernel::Portable => self.rows_portable(rows),
+            }
+            Ok(())
+        })
     }
 
     fn rows_portable(&self, rows: Rows) {
@@ -358,7 +372,7 @@ impl EvalOp for PointwiseNhwc {
         let slice = view
             .as_slice_mut()
             .ok_or_else(|| format_err!("pointwise output is not contiguous"))?;
-        self.run(x, residual, slice);
+        self.run(x, residual, slice)?;
         Ok(tvec!(out.into_tvalue()))
     }
 
@@ -593,7 +607,7 @@ mod tests {
             }
             for kernel in kernels {
                 let mut got = vec![f32::NAN; pixels * o];
-                op.run_with(&x, residual, &mut got, kernel);
+                op.run_with(&x, residual, &mut got, kernel).unwrap();
                 let worst = got
                     .iter()
                     .zip(&want)

@@ -135,8 +135,9 @@ impl StemConv {
         self.geometry
     }
 
-    /// Runs on `batch` images, `input` `[batch, C, H, W]`, `output` `[batch, OH, OW, O]`.
-    pub fn run(&self, input: &[f32], output: &mut [f32], batch: usize) {
+    /// Runs on `batch` images, `input` `[batch, C, H, W]`, `output` `[batch, OH, OW, O]`;
+    /// errors when the lengths do not match.
+    pub fn run(&self, input: &[f32], output: &mut [f32], batch: usize) -> TractResult<()> {
         let o = self.geometry.out_channels;
         #[cfg(target_arch = "x86_64")]
         {
@@ -154,15 +155,20 @@ impl StemConv {
         self.run_with(input, output, batch, Kernel::Portable)
     }
 
-    fn run_with(&self, input: &[f32], output: &mut [f32], batch: usize, kernel: Kernel) {
+    fn run_with(
+        &self,
+        input: &[f32],
+        output: &mut [f32],
+        batch: usize,
+        kernel: Kernel,
+    ) -> TractResult<()> {
         let g = &self.geometry;
         let (c, (ih, iw), (oh, ow)) = (g.in_channels, g.input, g.output);
         let (hp, wp) = g.padded();
         let (kh, kw) = g.kernel;
-        assert_eq!(input.len(), batch * c * ih * iw, "stem input length");
-        assert_eq!(
-            output.len(),
-            batch * oh * ow * g.out_channels,
+        ensure!(input.len() == batch * c * ih * iw, "stem input length");
+        ensure!(
+            output.len() == batch * oh * ow * g.out_channels,
             "stem output length"
         );
         let offsets: Vec<usize> = (0..c)
@@ -202,6 +208,7 @@ impl StemConv {
                 Kernel::Portable => image_portable(&img, out),
             }
         }
+        Ok(())
     }
 }
 
@@ -355,7 +362,7 @@ impl EvalOp for StemConv {
         let slice = view
             .as_slice_mut()
             .ok_or_else(|| format_err!("stem output is not contiguous"))?;
-        self.run(input, slice, batch);
+        self.run(input, slice, batch)?;
         Ok(tvec!(out.into_tvalue()))
     }
 
@@ -608,7 +615,7 @@ mod tests {
             eprintln!("case {i}: kernels {kernels:?}");
             for kernel in kernels {
                 let mut got = vec![f32::NAN; want.len()];
-                op.run_with(&input, &mut got, batch, kernel);
+                op.run_with(&input, &mut got, batch, kernel).unwrap();
                 let worst = got
                     .iter()
                     .zip(&want)
