@@ -49,6 +49,7 @@ enum Command {
 }
 
 fn main() -> std::process::ExitCode {
+    gravcal_host::backbone::runtime::retain_freed_buffers();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Demo(a) => cli::demo::run(&a),

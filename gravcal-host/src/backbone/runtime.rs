@@ -38,6 +38,25 @@ pub enum BackboneError {
     NoLogits(PathBuf),
 }
 
+/// Makes the C allocator keep freed buffers of up to 256 MiB in the process instead of
+/// mapping and unmapping them on every backbone run (glibc maps blocks from ~128 KiB up
+/// freshly, and every page of a fresh mapping faults on first touch: ~2 000 faults per
+/// Lite0 run here, measured with `/usr/bin/time -v`, ten times fewer with this). The process
+/// then holds on to its peak heap. Process-wide, so the `gravcal` binary calls it at start;
+/// a no-op where the allocator is not glibc's.
+pub fn retain_freed_buffers() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        const LIMIT: libc::c_int = 256 << 20;
+        // SAFETY: mallopt only sets allocator parameters; called before any other thread
+        // allocates (the start of main), and it fails gracefully (returns 0) on a bad value.
+        unsafe {
+            libc::mallopt(libc::M_MMAP_THRESHOLD, LIMIT);
+            libc::mallopt(libc::M_TRIM_THRESHOLD, LIMIT);
+        }
+    }
+}
+
 /// How to run the model.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct RuntimeOptions {
