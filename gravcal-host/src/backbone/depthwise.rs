@@ -20,10 +20,10 @@ use std::sync::Arc;
 
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::*;
-use tract_onnx::tract_core::ops::cnn::Conv;
-use tract_onnx::tract_core::ops::nn::DataFormat;
 
-use super::pointwise::constant_f32;
+use super::conv_substitution::{
+    Kernel, conv_operands, output_tensor, same_bits, same_clamp, substitute,
+};
 
 /// Depthwise 2-D convolution of `[N, H, W, C]` f32 data, optionally clamped to `[lo, hi]`.
 #[derive(Debug, Clone)]
@@ -51,12 +51,10 @@ pub struct Geometry {
 
 impl PartialEq for DepthwiseNhwc {
     fn eq(&self, other: &Self) -> bool {
-        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         self.geometry == other.geometry
-            && bits(&self.taps) == bits(&other.taps)
-            && bits(&self.bias) == bits(&other.bias)
-            && self.clamp.map(|(a, b)| (a.to_bits(), b.to_bits()))
-                == other.clamp.map(|(a, b)| (a.to_bits(), b.to_bits()))
+            && same_bits(&self.taps, &other.taps)
+            && same_bits(&self.bias, &other.bias)
+            && same_clamp(self.clamp, other.clamp)
     }
 }
 impl Eq for DepthwiseNhwc {}
@@ -93,18 +91,7 @@ impl DepthwiseNhwc {
     /// Runs on `batch` images, `input` `[batch, H, W, C]`, `output` `[batch, OH, OW, C]`;
     /// errors when the lengths do not match.
     pub fn run(&self, input: &[f32], output: &mut [f32], batch: usize) -> TractResult<()> {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                return self.run_with(input, output, batch, Kernel::Avx512);
-            }
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
-                return self.run_with(input, output, batch, Kernel::Avx2);
-            }
-        }
-        self.run_with(input, output, batch, Kernel::Portable)
+        self.run_with(input, output, batch, Kernel::best(|_| true))
     }
 
     fn run_with(
@@ -192,15 +179,6 @@ impl DepthwiseNhwc {
             }
         }
     }
-}
-
-#[derive(Debug, Clone, Copy)]
-enum Kernel {
-    #[cfg(target_arch = "x86_64")]
-    Avx512,
-    #[cfg(target_arch = "x86_64")]
-    Avx2,
-    Portable,
 }
 
 /// A run of output points along a row that share their in-bounds taps.
@@ -367,9 +345,7 @@ impl Op for DepthwiseNhwc {
         Validation::Rounding
     }
 
-    fn as_typed(&self) -> Option<&dyn TypedOp> {
-        Some(self)
-    }
+    tract_onnx::tract_core::op_as_typed_op!();
 }
 
 impl EvalOp for DepthwiseNhwc {
@@ -385,33 +361,15 @@ impl EvalOp for DepthwiseNhwc {
         let r = out_shape.len();
         out_shape[r - 3] = g.output.0;
         out_shape[r - 2] = g.output.1;
-        // SAFETY: every element of the output is written by `run` before it is read.
-        let mut out = unsafe { Tensor::uninitialized::<f32>(&out_shape)? };
-        let mut view = out.to_plain_array_view_mut::<f32>()?;
-        let slice = view
-            .as_slice_mut()
-            .ok_or_else(|| format_err!("depthwise output is not contiguous"))?;
-        self.run(input, slice, batch)?;
-        Ok(tvec!(out.into_tvalue()))
+        // SAFETY: `run` writes every output value (or fails).
+        unsafe { output_tensor(&out_shape, |out| self.run(input, out, batch)) }
     }
 
-    fn eval_out_of_plan(&self, inputs: TVec<TValue>) -> TractResult<Option<TVec<TValue>>> {
-        Ok(Some(EvalOp::eval(
-            self,
-            &EvalContext::out_of_plan(),
-            inputs,
-        )?))
-    }
+    tract_onnx::tract_core::op_out_of_plan!();
 }
 
 impl TypedOp for DepthwiseNhwc {
-    fn as_op(&self) -> &dyn Op {
-        self
-    }
-
-    fn as_op_mut(&mut self) -> &mut dyn Op {
-        self
-    }
+    tract_onnx::tract_core::as_op!();
 
     fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
         let g = &self.geometry;
@@ -431,109 +389,44 @@ impl TypedOp for DepthwiseNhwc {
     }
 }
 
-/// The op for a depthwise f32 `Conv` on NCHW data with constant kernel and bias, if `node` is
-/// one (other convolutions, symbolic shapes, dilation: `None`, tract keeps them).
+/// The op for a depthwise convolution (group = input channels = output channels), if `node`
+/// is one `conv_operands` accepts.
 fn depthwise_of(model: &TypedModel, node: &TypedNode) -> TractResult<Option<DepthwiseNhwc>> {
-    let Some(conv) = node.op_as::<Conv>() else {
+    let Some(conv) = conv_operands(model, node)? else {
         return Ok(None);
     };
-    let spec = &conv.pool_spec;
-    let c = spec.input_channels;
-    if conv.q_params.is_some()
-        || !matches!(spec.data_format, DataFormat::NCHW | DataFormat::CHW)
-        || conv.group != c
-        || spec.output_channels != c
-        || spec.kernel_shape.len() != 2
-        || spec.dilations().iter().any(|&d| d != 1)
-        || node.inputs.len() != 3
-    {
+    let c = conv.spec.input_channels;
+    if conv.group != c || conv.spec.output_channels != c {
         return Ok(None);
     }
-    let fact = model.outlet_fact(node.inputs[0])?;
-    let (Some(shape), true) = (
-        fact.shape.as_concrete(),
-        fact.datum_type == f32::datum_type(),
-    ) else {
-        return Ok(None);
-    };
-    // NCHW, or CHW once tract's declutter has dropped a batch axis of 1.
-    let hw = shape.len() - 2;
-    if shape.len() != spec.data_format.shape(shape)?.rank() || shape[hw - 1] != c {
-        return Ok(None);
-    }
-    let (Some(kernel), Some(bias)) = (
-        constant_f32(model, node.inputs[1])?,
-        constant_f32(model, node.inputs[2])?,
-    ) else {
-        return Ok(None);
-    };
-    let (kh, kw) = (spec.kernel_shape[0], spec.kernel_shape[1]);
-    // [group, 1, kh·kw]: channel-major; the op wants tap-major.
-    let k = conv.kernel_fmt.kernel_as_group_o_ihw(&kernel, conv.group)?;
-    let k = k.to_plain_array_view::<f32>()?;
-    let k: Vec<f32> = k.iter().copied().collect();
-    if k.len() != c * kh * kw {
-        return Ok(None);
-    }
+    let (kh, kw) = (conv.spec.kernel_shape[0], conv.spec.kernel_shape[1]);
+    // [C][1][kh·kw]: channel-major; the op wants tap-major.
     let taps: Vec<f32> = (0..kh * kw)
         .flat_map(|t| (0..c).map(move |ch| (t, ch)))
-        .map(|(t, ch)| k[ch * kh * kw + t])
+        .map(|(t, ch)| conv.kernel[ch * kh * kw + t])
         .collect();
-    let b = bias.to_plain_array_view::<f32>()?;
-    let bias: Vec<f32> = match b.len() {
-        1 => vec![b.iter().copied().next().unwrap_or(0.0); c],
-        n if n == c => b.iter().copied().collect(),
-        _ => return Ok(None),
-    };
-    let padding = spec.computed_padding(&shape[hw..]);
-    let strides = spec.strides();
+    let [(ph, _, oh), (pw, _, ow)] = conv.padding();
     let geometry = Geometry {
         channels: c,
         kernel: (kh, kw),
-        stride: (strides[0], strides[1]),
-        pad_before: (padding[0].pad_before, padding[1].pad_before),
-        input: (shape[hw], shape[hw + 1]),
-        output: (padding[0].convoluted, padding[1].convoluted),
+        stride: conv.strides(),
+        pad_before: (ph, pw),
+        input: conv.input_hw(),
+        output: (oh, ow),
     };
-    Ok(DepthwiseNhwc::new(taps, bias, geometry))
+    Ok(DepthwiseNhwc::new(taps, conv.bias, geometry))
 }
 
 /// Replaces every depthwise convolution `depthwise_of` accepts by `Move`, [`DepthwiseNhwc`],
-/// `Move`. Returns how many it replaced. Run it on the decluttered typed model, before
-/// tract's `conv_nhwc` transform and optimization.
+/// `Move`. Returns how many it replaced.
 pub fn substitute_depthwise(model: &mut TypedModel) -> TractResult<usize> {
-    let mut replaced = 0;
-    for id in model.eval_order()? {
-        let node = model.node(id);
-        let Some(op) = depthwise_of(model, node)? else {
-            continue;
-        };
-        let name = node.name.clone();
-        let rank = model.outlet_fact(node.inputs[0])?.rank();
-        let mut patch = TypedModelPatch::default();
-        let input = patch.tap_model(model, node.inputs[0])?;
-        let x = patch.wire_node(
-            format!("{name}.nhwc_in"),
-            AxisOp::Move(rank - 3, rank - 1),
-            &[input],
-        )?;
-        let y = patch.wire_node(&name, op, &x)?;
-        let y = patch.wire_node(
-            format!("{name}.nhwc_out"),
-            AxisOp::Move(rank - 1, rank - 3),
-            &y,
-        )?;
-        patch.shunt_outside(model, id.into(), y[0])?;
-        patch.apply(model)?;
-        replaced += 1;
-    }
-    model.compact()?;
-    Ok(replaced)
+    substitute(model, true, depthwise_of)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::backbone::conv_substitution::test_values;
 
     /// Direct definition: every output point the bias plus every in-bounds tap.
     fn reference(op: &DepthwiseNhwc, input: &[f32], batch: usize) -> Vec<f32> {
@@ -573,18 +466,6 @@ mod tests {
         out
     }
 
-    fn values(n: usize, seed: u32) -> Vec<f32> {
-        let mut s = seed.wrapping_mul(2654435761).wrapping_add(1);
-        (0..n)
-            .map(|_| {
-                s ^= s << 13;
-                s ^= s >> 17;
-                s ^= s << 5;
-                (s % 2001) as f32 / 1000.0 - 1.0
-            })
-            .collect()
-    }
-
     #[test]
     fn matches_the_definition_on_odd_shapes_strides_and_pads() {
         // Channel counts below, at and past one register block, and with a remainder.
@@ -608,28 +489,20 @@ mod tests {
                 input: hw,
                 output: (oh, ow),
             };
-            let mut op =
-                DepthwiseNhwc::new(values(k * k * c, i as u32), values(c, 100 + i as u32), g)
-                    .unwrap();
+            let mut op = DepthwiseNhwc::new(
+                test_values(k * k * c, i as u32),
+                test_values(c, 100 + i as u32),
+                g,
+            )
+            .unwrap();
             if i % 2 == 1 {
                 op = op.with_clamp(0.0, 6.0).with_clamp(-1.0, 0.5);
                 assert_eq!(op.clamp, Some((0.0, 0.5)));
             }
             let batch = 2;
-            let input = values(batch * hw.0 * hw.1 * c, 200 + i as u32);
+            let input = test_values(batch * hw.0 * hw.1 * c, 200 + i as u32);
             let want = reference(&op, &input, batch);
-            let mut kernels = vec![Kernel::Portable];
-            #[cfg(target_arch = "x86_64")]
-            {
-                if std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-                {
-                    kernels.push(Kernel::Avx2);
-                }
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    kernels.push(Kernel::Avx512);
-                }
-            }
+            let kernels = Kernel::all_here();
             eprintln!("kernels tested here: {kernels:?}");
             for kernel in kernels {
                 let mut got = vec![f32::NAN; batch * oh * ow * c];

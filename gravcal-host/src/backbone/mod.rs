@@ -15,6 +15,7 @@
 //! | [`depthwise`] | GravCal's channel-last depthwise convolution op |
 //! | [`stem_conv`] | GravCal's few-channel stem convolution op (NCHW in, channel-last out) |
 //! | [`epilogue_fusion`] | ReLU6 and residual adds folded into those ops |
+//! | [`conv_substitution`] | what those ops share: a conv's operands, substitution, kernel choice |
 //! | [`assets`] | the cache directory, pip download, sha256 pin, conversion on first use |
 //! | [`camera`] | pinhole, radial-tangential and equidistant camera models |
 //! | [`remap`] | the precomputed remap table raw frame → normalized 224×224 input |
@@ -23,6 +24,7 @@
 pub mod assets;
 pub mod bench;
 pub mod camera;
+pub mod conv_substitution;
 pub mod depthwise;
 pub mod efficientnet;
 pub mod epilogue_fusion;

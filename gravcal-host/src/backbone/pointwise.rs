@@ -14,8 +14,10 @@ use std::sync::Arc;
 
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::*;
-use tract_onnx::tract_core::ops::cnn::Conv;
-use tract_onnx::tract_core::ops::nn::DataFormat;
+
+use super::conv_substitution::{
+    Kernel, conv_operands, output_tensor, same_bits, same_clamp, substitute,
+};
 
 /// 1×1 convolution of `[…, K]` f32 rows to `[…, O]` rows; then, in this order, an optional
 /// clamp and an optional residual (a second input of the output's shape) added.
@@ -32,25 +34,14 @@ pub struct PointwiseNhwc {
 
 impl PartialEq for PointwiseNhwc {
     fn eq(&self, other: &Self) -> bool {
-        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         (self.in_channels, self.out_channels, self.residual)
             == (other.in_channels, other.out_channels, other.residual)
-            && bits(&self.weights) == bits(&other.weights)
-            && bits(&self.bias) == bits(&other.bias)
-            && self.clamp.map(|(a, b)| (a.to_bits(), b.to_bits()))
-                == other.clamp.map(|(a, b)| (a.to_bits(), b.to_bits()))
+            && same_bits(&self.weights, &other.weights)
+            && same_bits(&self.bias, &other.bias)
+            && same_clamp(self.clamp, other.clamp)
     }
 }
 impl Eq for PointwiseNhwc {}
-
-#[derive(Debug, Clone, Copy)]
-enum Kernel {
-    #[cfg(target_arch = "x86_64")]
-    Avx512,
-    #[cfg(target_arch = "x86_64")]
-    Avx2,
-    Portable,
-}
 
 /// Pixels per AVX-512 tile: 12 × 2 accumulators, 2 weight registers, 1 broadcast.
 const TILE_512: usize = 12;
@@ -109,18 +100,7 @@ impl PointwiseNhwc {
     /// Runs on `pixels` rows: `x` `[pixels, K]`, `residual` and `out` `[pixels, O]`; errors
     /// when the lengths do not match.
     pub fn run(&self, x: &[f32], residual: Option<&[f32]>, out: &mut [f32]) -> TractResult<()> {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                return self.run_with(x, residual, out, Kernel::Avx512);
-            }
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
-                return self.run_with(x, residual, out, Kernel::Avx2);
-            }
-        }
-        self.run_with(x, residual, out, Kernel::Portable)
+        self.run_with(x, residual, out, Kernel::best(|_| true))
     }
 
     fn run_with(
@@ -336,9 +316,7 @@ impl Op for PointwiseNhwc {
         Validation::Rounding
     }
 
-    fn as_typed(&self) -> Option<&dyn TypedOp> {
-        Some(self)
-    }
+    tract_onnx::tract_core::op_as_typed_op!();
 }
 
 impl EvalOp for PointwiseNhwc {
@@ -366,33 +344,15 @@ impl EvalOp for PointwiseNhwc {
         *shape
             .last_mut()
             .ok_or_else(|| format_err!("scalar input"))? = self.out_channels;
-        // SAFETY: every element of the output is written by `run` before it is read.
-        let mut out = unsafe { Tensor::uninitialized::<f32>(&shape)? };
-        let mut view = out.to_plain_array_view_mut::<f32>()?;
-        let slice = view
-            .as_slice_mut()
-            .ok_or_else(|| format_err!("pointwise output is not contiguous"))?;
-        self.run(x, residual, slice)?;
-        Ok(tvec!(out.into_tvalue()))
+        // SAFETY: `run` writes every output value (or fails).
+        unsafe { output_tensor(&shape, |out| self.run(x, residual, out)) }
     }
 
-    fn eval_out_of_plan(&self, inputs: TVec<TValue>) -> TractResult<Option<TVec<TValue>>> {
-        Ok(Some(EvalOp::eval(
-            self,
-            &EvalContext::out_of_plan(),
-            inputs,
-        )?))
-    }
+    tract_onnx::tract_core::op_out_of_plan!();
 }
 
 impl TypedOp for PointwiseNhwc {
-    fn as_op(&self) -> &dyn Op {
-        self
-    }
-
-    fn as_op_mut(&mut self) -> &mut dyn Op {
-        self
-    }
+    tract_onnx::tract_core::as_op!();
 
     fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
         let shape = inputs[0]
@@ -416,139 +376,39 @@ impl TypedOp for PointwiseNhwc {
     }
 }
 
-/// The f32 value of `outlet` if it is a constant, possibly behind a `Cast` (before tract's
-/// declutter folds it, the ONNX bias reaches a convolution through one).
-pub(crate) fn constant_f32(
-    model: &TypedModel,
-    outlet: OutletId,
-) -> TractResult<Option<Arc<Tensor>>> {
-    use tract_onnx::tract_core::ops::cast::Cast;
-    let mut value = model.outlet_fact(outlet)?.konst.clone();
-    if value.is_none() {
-        let node = model.node(outlet.node);
-        if node.op_is::<Cast>() && node.inputs.len() == 1 {
-            value = model.outlet_fact(node.inputs[0])?.konst.clone();
-        }
-    }
-    Ok(match value {
-        Some(t) if t.datum_type() == f32::datum_type() => Some(t),
-        Some(t) => Some(t.cast_to::<f32>()?.into_owned().into_arc_tensor()),
-        None => None,
-    })
-}
-
-/// The op for a group-1, stride-1, unpadded 1×1 f32 `Conv` on NCHW (or CHW) data with
-/// constant weights and bias, if `node` is one.
+/// The op for a group-1, stride-1, unpadded 1×1 convolution, if `node` is one
+/// `conv_operands` accepts.
 fn pointwise_of(model: &TypedModel, node: &TypedNode) -> TractResult<Option<PointwiseNhwc>> {
-    let Some(conv) = node.op_as::<Conv>() else {
+    let Some(conv) = conv_operands(model, node)? else {
         return Ok(None);
     };
-    let spec = &conv.pool_spec;
-    let (c, o) = (spec.input_channels, spec.output_channels);
-    if conv.q_params.is_some()
-        || !matches!(spec.data_format, DataFormat::NCHW | DataFormat::CHW)
-        || conv.group != 1
-        || spec.kernel_shape.iter().any(|&k| k != 1)
-        || spec.strides().iter().any(|&s| s != 1)
-        || node.inputs.len() != 3
+    let (c, o) = (conv.spec.input_channels, conv.spec.output_channels);
+    let (ih, iw) = conv.input_hw();
+    if conv.group != 1
+        || conv.spec.kernel_shape.iter().any(|&k| k != 1)
+        || conv.strides() != (1, 1)
+        || conv.padding() != [(0, 0, ih), (0, 0, iw)]
     {
         return Ok(None);
     }
-    let fact = model.outlet_fact(node.inputs[0])?;
-    let (Some(shape), true) = (
-        fact.shape.as_concrete(),
-        fact.datum_type == f32::datum_type(),
-    ) else {
-        return Ok(None);
-    };
-    let geo = spec.data_format.shape(shape)?;
-    if shape.len() != spec.kernel_shape.len() + 1 + usize::from(spec.data_format.has_n())
-        || *geo.c() != c
-    {
-        return Ok(None);
-    }
-    let padding = spec.computed_padding(geo.hw_dims());
-    if padding
-        .iter()
-        .zip(geo.hw_dims())
-        .any(|(p, &n)| p.pad_before != 0 || p.pad_after != 0 || p.convoluted != n)
-    {
-        return Ok(None);
-    }
-    let (Some(kernel), Some(bias)) = (
-        constant_f32(model, node.inputs[1])?,
-        constant_f32(model, node.inputs[2])?,
-    ) else {
-        return Ok(None);
-    };
-    // [1, O, K], output-major; the op wants [K, O].
-    let k = conv.kernel_fmt.kernel_as_group_o_ihw(&kernel, 1)?;
-    let k: Vec<f32> = k.to_plain_array_view::<f32>()?.iter().copied().collect();
-    if k.len() != o * c {
-        return Ok(None);
-    }
+    // [1][O][K], output-major; the op wants [K, O].
     let weights: Vec<f32> = (0..c)
         .flat_map(|ci| (0..o).map(move |oc| (ci, oc)))
-        .map(|(ci, oc)| k[oc * c + ci])
+        .map(|(ci, oc)| conv.kernel[oc * c + ci])
         .collect();
-    let b = bias.to_plain_array_view::<f32>()?;
-    let bias: Vec<f32> = match b.len() {
-        1 => vec![b.iter().copied().next().unwrap_or(0.0); o],
-        n if n == o => b.iter().copied().collect(),
-        _ => return Ok(None),
-    };
-    Ok(PointwiseNhwc::new(weights, bias, c))
+    Ok(PointwiseNhwc::new(weights, conv.bias, c))
 }
 
 /// Replaces every convolution `pointwise_of` accepts by `Move`, [`PointwiseNhwc`], `Move`.
-/// Returns how many it replaced. Run it on the decluttered typed model, before tract's
-/// `conv_nhwc` transform and optimization.
+/// Returns how many it replaced.
 pub fn substitute_pointwise(model: &mut TypedModel) -> TractResult<usize> {
-    let mut replaced = 0;
-    for id in model.eval_order()? {
-        let node = model.node(id);
-        let Some(op) = pointwise_of(model, node)? else {
-            continue;
-        };
-        let name = node.name.clone();
-        let fact = model.outlet_fact(node.inputs[0])?;
-        let (rank, c_axis) = (fact.rank(), fact.rank() - 3);
-        let mut patch = TypedModelPatch::default();
-        let input = patch.tap_model(model, node.inputs[0])?;
-        let x = patch.wire_node(
-            format!("{name}.nhwc_in"),
-            AxisOp::Move(c_axis, rank - 1),
-            &[input],
-        )?;
-        let y = patch.wire_node(&name, op, &x)?;
-        let y = patch.wire_node(
-            format!("{name}.nhwc_out"),
-            AxisOp::Move(rank - 1, c_axis),
-            &y,
-        )?;
-        patch.shunt_outside(model, id.into(), y[0])?;
-        patch.apply(model)?;
-        replaced += 1;
-    }
-    model.compact()?;
-    Ok(replaced)
+    substitute(model, true, pointwise_of)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn values(n: usize, seed: u32) -> Vec<f32> {
-        let mut s = seed.wrapping_mul(2654435761).wrapping_add(1);
-        (0..n)
-            .map(|_| {
-                s ^= s << 13;
-                s ^= s >> 17;
-                s ^= s << 5;
-                (s % 2001) as f32 / 1000.0 - 1.0
-            })
-            .collect()
-    }
+    use crate::backbone::conv_substitution::test_values;
 
     #[test]
     fn matches_the_definition_for_every_kernel_here() {
@@ -565,8 +425,12 @@ mod tests {
         .iter()
         .enumerate()
         {
-            let mut op =
-                PointwiseNhwc::new(values(k * o, i as u32), values(o, 10 + i as u32), k).unwrap();
+            let mut op = PointwiseNhwc::new(
+                test_values(k * o, i as u32),
+                test_values(o, 10 + i as u32),
+                k,
+            )
+            .unwrap();
             if i % 2 == 0 {
                 op = op
                     .with_clamp(0.0, 6.0)
@@ -580,8 +444,8 @@ mod tests {
                 assert!(op.clone().with_residual().is_none());
                 assert!(op.clone().with_clamp(0.0, 6.0).is_none());
             }
-            let x = values(pixels * k, 20 + i as u32);
-            let r = values(pixels * o, 30 + i as u32);
+            let x = test_values(pixels * k, 20 + i as u32);
+            let r = test_values(pixels * o, 30 + i as u32);
             let residual = op.residual.then_some(&r[..]);
             let (lo, hi) = op.clamp.unwrap_or((f32::NEG_INFINITY, f32::INFINITY));
             let want: Vec<f32> = (0..pixels * o)
@@ -593,18 +457,7 @@ mod tests {
                     (acc as f32).max(lo).min(hi) + residual.map_or(0.0, |r| r[idx])
                 })
                 .collect();
-            let mut kernels = vec![Kernel::Portable];
-            #[cfg(target_arch = "x86_64")]
-            {
-                if std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-                {
-                    kernels.push(Kernel::Avx2);
-                }
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    kernels.push(Kernel::Avx512);
-                }
-            }
+            let kernels = Kernel::all_here();
             for kernel in kernels {
                 let mut got = vec![f32::NAN; pixels * o];
                 op.run_with(&x, residual, &mut got, kernel).unwrap();

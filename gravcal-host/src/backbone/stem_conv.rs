@@ -15,10 +15,10 @@ use std::sync::Arc;
 
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::*;
-use tract_onnx::tract_core::ops::cnn::Conv;
-use tract_onnx::tract_core::ops::nn::DataFormat;
 
-use super::pointwise::constant_f32;
+use super::conv_substitution::{
+    Kernel, conv_operands, output_tensor, same_bits, same_clamp, substitute,
+};
 
 /// Convolutions with more input channels than this are left to tract's matrix products.
 pub const MAX_INPUT_CHANNELS: usize = 4;
@@ -78,24 +78,13 @@ pub struct StemConv {
 
 impl PartialEq for StemConv {
     fn eq(&self, other: &Self) -> bool {
-        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         self.geometry == other.geometry
-            && bits(&self.weights) == bits(&other.weights)
-            && bits(&self.bias) == bits(&other.bias)
-            && self.clamp.map(|(a, b)| (a.to_bits(), b.to_bits()))
-                == other.clamp.map(|(a, b)| (a.to_bits(), b.to_bits()))
+            && same_bits(&self.weights, &other.weights)
+            && same_bits(&self.bias, &other.bias)
+            && same_clamp(self.clamp, other.clamp)
     }
 }
 impl Eq for StemConv {}
-
-#[derive(Debug, Clone, Copy)]
-enum Kernel {
-    #[cfg(target_arch = "x86_64")]
-    Avx512,
-    #[cfg(target_arch = "x86_64")]
-    Avx2,
-    Portable,
-}
 
 /// What a kernel needs for one image: the zero-padded input, weights and bias.
 struct Image<'a> {
@@ -139,20 +128,12 @@ impl StemConv {
     /// errors when the lengths do not match.
     pub fn run(&self, input: &[f32], output: &mut [f32], batch: usize) -> TractResult<()> {
         let o = self.geometry.out_channels;
-        #[cfg(target_arch = "x86_64")]
-        {
-            if o.is_multiple_of(16) && std::arch::is_x86_feature_detected!("avx512f") {
-                return self.run_with(input, output, batch, Kernel::Avx512);
-            }
-            if o.is_multiple_of(8)
-                && std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
-                return self.run_with(input, output, batch, Kernel::Avx2);
-            }
-        }
-        let _ = o;
-        self.run_with(input, output, batch, Kernel::Portable)
+        self.run_with(
+            input,
+            output,
+            batch,
+            Kernel::best(|lanes| o.is_multiple_of(lanes)),
+        )
     }
 
     fn run_with(
@@ -342,9 +323,7 @@ impl Op for StemConv {
         Validation::Rounding
     }
 
-    fn as_typed(&self) -> Option<&dyn TypedOp> {
-        Some(self)
-    }
+    tract_onnx::tract_core::op_as_typed_op!();
 }
 
 impl EvalOp for StemConv {
@@ -356,23 +335,11 @@ impl EvalOp for StemConv {
         let shape = inputs[0].shape();
         let batch = if shape.len() == 4 { shape[0] } else { 1 };
         let out_shape = self.output_shape(shape)?;
-        // SAFETY: every element of the output is written by `run` before it is read.
-        let mut out = unsafe { Tensor::uninitialized::<f32>(&out_shape)? };
-        let mut view = out.to_plain_array_view_mut::<f32>()?;
-        let slice = view
-            .as_slice_mut()
-            .ok_or_else(|| format_err!("stem output is not contiguous"))?;
-        self.run(input, slice, batch)?;
-        Ok(tvec!(out.into_tvalue()))
+        // SAFETY: `run` writes every output value (or fails).
+        unsafe { output_tensor(&out_shape, |out| self.run(input, out, batch)) }
     }
 
-    fn eval_out_of_plan(&self, inputs: TVec<TValue>) -> TractResult<Option<TVec<TValue>>> {
-        Ok(Some(EvalOp::eval(
-            self,
-            &EvalContext::out_of_plan(),
-            inputs,
-        )?))
-    }
+    tract_onnx::tract_core::op_out_of_plan!();
 }
 
 impl StemConv {
@@ -391,13 +358,7 @@ impl StemConv {
 }
 
 impl TypedOp for StemConv {
-    fn as_op(&self) -> &dyn Op {
-        self
-    }
-
-    fn as_op_mut(&mut self) -> &mut dyn Op {
-        self
-    }
+    tract_onnx::tract_core::as_op!();
 
     fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
         let shape = inputs[0]
@@ -408,106 +369,47 @@ impl TypedOp for StemConv {
     }
 }
 
-/// The op for a group-1 f32 `Conv` on NCHW (or CHW) data with at most
-/// [`MAX_INPUT_CHANNELS`] input channels, constant weights and bias, if `node` is one.
+/// The op for a group-1 convolution with at most [`MAX_INPUT_CHANNELS`] input channels and
+/// a kernel larger than 1×1, if `node` is one `conv_operands` accepts.
 fn stem_of(model: &TypedModel, node: &TypedNode) -> TractResult<Option<StemConv>> {
-    let Some(conv) = node.op_as::<Conv>() else {
+    let Some(conv) = conv_operands(model, node)? else {
         return Ok(None);
     };
-    let spec = &conv.pool_spec;
-    let (c, o) = (spec.input_channels, spec.output_channels);
-    if conv.q_params.is_some()
-        || !matches!(spec.data_format, DataFormat::NCHW | DataFormat::CHW)
-        || conv.group != 1
-        || c > MAX_INPUT_CHANNELS
-        || spec.kernel_shape.len() != 2
-        || spec.kernel_shape.iter().product::<usize>() == 1
-        || spec.dilations().iter().any(|&d| d != 1)
-        || node.inputs.len() != 3
-    {
+    let (c, o) = (conv.spec.input_channels, conv.spec.output_channels);
+    let (kh, kw) = (conv.spec.kernel_shape[0], conv.spec.kernel_shape[1]);
+    if conv.group != 1 || c > MAX_INPUT_CHANNELS || kh * kw == 1 {
         return Ok(None);
     }
-    let fact = model.outlet_fact(node.inputs[0])?;
-    let (Some(shape), true) = (
-        fact.shape.as_concrete(),
-        fact.datum_type == f32::datum_type(),
-    ) else {
-        return Ok(None);
-    };
-    let hw = shape.len() - 2;
-    if shape.len() != spec.data_format.shape(shape)?.rank() || shape[hw - 1] != c {
-        return Ok(None);
-    }
-    let (Some(kernel), Some(bias)) = (
-        constant_f32(model, node.inputs[1])?,
-        constant_f32(model, node.inputs[2])?,
-    ) else {
-        return Ok(None);
-    };
-    let (kh, kw) = (spec.kernel_shape[0], spec.kernel_shape[1]);
     let taps = c * kh * kw;
-    // [1, O, C·kh·kw], output-major; the op wants tap-major.
-    let k = conv.kernel_fmt.kernel_as_group_o_ihw(&kernel, 1)?;
-    let k: Vec<f32> = k.to_plain_array_view::<f32>()?.iter().copied().collect();
-    if k.len() != o * taps {
-        return Ok(None);
-    }
+    // [1][O][C·kh·kw], output-major; the op wants tap-major.
     let weights: Vec<f32> = (0..taps)
         .flat_map(|t| (0..o).map(move |oc| (t, oc)))
-        .map(|(t, oc)| k[oc * taps + t])
+        .map(|(t, oc)| conv.kernel[oc * taps + t])
         .collect();
-    let b = bias.to_plain_array_view::<f32>()?;
-    let bias: Vec<f32> = match b.len() {
-        1 => vec![b.iter().copied().next().unwrap_or(0.0); o],
-        n if n == o => b.iter().copied().collect(),
-        _ => return Ok(None),
-    };
-    let padding = spec.computed_padding(&shape[hw..]);
-    let strides = spec.strides();
+    let [(pt, pb, oh), (pl, pr, ow)] = conv.padding();
     let geometry = StemGeometry {
         in_channels: c,
         out_channels: o,
         kernel: (kh, kw),
-        stride: (strides[0], strides[1]),
-        pad_before: (padding[0].pad_before, padding[1].pad_before),
-        pad_after: (padding[0].pad_after, padding[1].pad_after),
-        input: (shape[hw], shape[hw + 1]),
-        output: (padding[0].convoluted, padding[1].convoluted),
+        stride: conv.strides(),
+        pad_before: (pt, pl),
+        pad_after: (pb, pr),
+        input: conv.input_hw(),
+        output: (oh, ow),
     };
-    Ok(StemConv::new(weights, bias, geometry))
+    Ok(StemConv::new(weights, conv.bias, geometry))
 }
 
-/// Replaces every convolution `stem_of` accepts by [`StemConv`] (channel-last output) and a
-/// `Move` back to channels-first. Returns how many it replaced. Run it on the decluttered typed
-/// model, before tract's `conv_nhwc` transform and optimization.
+/// Replaces every convolution `stem_of` accepts by [`StemConv`] (NCHW in, channel-last out)
+/// and a `Move` back to channels-first. Returns how many it replaced.
 pub fn substitute_stems(model: &mut TypedModel) -> TractResult<usize> {
-    let mut replaced = 0;
-    for id in model.eval_order()? {
-        let node = model.node(id);
-        let Some(op) = stem_of(model, node)? else {
-            continue;
-        };
-        let name = node.name.clone();
-        let rank = model.outlet_fact(node.inputs[0])?.rank();
-        let mut patch = TypedModelPatch::default();
-        let input = patch.tap_model(model, node.inputs[0])?;
-        let y = patch.wire_node(&name, op, &[input])?;
-        let y = patch.wire_node(
-            format!("{name}.nhwc_out"),
-            AxisOp::Move(rank - 1, rank - 3),
-            &y,
-        )?;
-        patch.shunt_outside(model, id.into(), y[0])?;
-        patch.apply(model)?;
-        replaced += 1;
-    }
-    model.compact()?;
-    Ok(replaced)
+    substitute(model, false, stem_of)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::backbone::conv_substitution::test_values;
 
     /// Direct definition on the unpadded input, in f64.
     fn reference(op: &StemConv, input: &[f32], batch: usize) -> Vec<f32> {
@@ -551,18 +453,6 @@ mod tests {
         out
     }
 
-    fn values(n: usize, seed: u32) -> Vec<f32> {
-        let mut s = seed.wrapping_mul(2654435761).wrapping_add(1);
-        (0..n)
-            .map(|_| {
-                s ^= s << 13;
-                s ^= s >> 17;
-                s ^= s << 5;
-                (s % 2001) as f32 / 1000.0 - 1.0
-            })
-            .collect()
-    }
-
     #[test]
     fn matches_the_definition_for_every_kernel_here() {
         // (in, out, kernel, stride, pad before, pad after, input): the Lite0 stem's shape at
@@ -589,29 +479,23 @@ mod tests {
                 input: hw,
                 output: (out(hw.0, pb.0, pa.0), out(hw.1, pb.1, pa.1)),
             };
-            let mut op =
-                StemConv::new(values(c * k * k * o, i as u32), values(o, 50 + i as u32), g)
-                    .unwrap();
+            let mut op = StemConv::new(
+                test_values(c * k * k * o, i as u32),
+                test_values(o, 50 + i as u32),
+                g,
+            )
+            .unwrap();
             if i % 2 == 0 {
                 op = op.with_clamp(0.0, 6.0).with_clamp(f32::NEG_INFINITY, 0.3);
                 assert_eq!(op.clamp, Some((0.0, 0.3)));
             }
             let batch = 2;
-            let input = values(batch * c * hw.0 * hw.1, 90 + i as u32);
+            let input = test_values(batch * c * hw.0 * hw.1, 90 + i as u32);
             let want = reference(&op, &input, batch);
-            let mut kernels = vec![Kernel::Portable];
-            #[cfg(target_arch = "x86_64")]
-            {
-                if o.is_multiple_of(8)
-                    && std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-                {
-                    kernels.push(Kernel::Avx2);
-                }
-                if o.is_multiple_of(16) && std::arch::is_x86_feature_detected!("avx512f") {
-                    kernels.push(Kernel::Avx512);
-                }
-            }
+            let kernels: Vec<Kernel> = Kernel::all_here()
+                .into_iter()
+                .filter(|k| o.is_multiple_of(k.lanes()))
+                .collect();
             eprintln!("case {i}: kernels {kernels:?}");
             for kernel in kernels {
                 let mut got = vec![f32::NAN; want.len()];
