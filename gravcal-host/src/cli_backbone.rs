@@ -412,7 +412,7 @@ pub fn bench(args: BenchArgs) -> Result<(), CliError> {
     let manifest = Manifest::for_model(&path)?;
     let layout = RuntimeOptions {
         nhwc: !args.nchw,
-        gravcal_kernels: !args.tract_kernels,
+        gravcal_kernels: RuntimeOptions::default().gravcal_kernels && !args.tract_kernels,
         ..RuntimeOptions::default()
     };
     if args.profile {

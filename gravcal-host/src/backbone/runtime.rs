@@ -10,6 +10,7 @@ use std::sync::Arc;
 
 use tract_onnx::prelude::*;
 
+use super::conv_substitution::Kernel;
 use super::manifest::{Manifest, ManifestError};
 use super::{depthwise, epilogue_fusion, pointwise, stem_conv};
 
@@ -70,7 +71,8 @@ pub struct RuntimeOptions {
     /// With `nhwc`: run the convolutions as GravCal's channel-last ops — 1×1 as
     /// [`pointwise::PointwiseNhwc`], depthwise as [`depthwise::DepthwiseNhwc`], a few-channel
     /// stem as [`stem_conv::StemConv`] (AVX-512 / AVX2 + FMA picked at run time; ReLU6 and
-    /// residual adds fused by [`epilogue_fusion`]) — instead of tract's lowerings. Default on.
+    /// residual adds fused by [`epilogue_fusion`]) — instead of tract's lowerings. Default on
+    /// where those ops have a SIMD kernel (x86-64 with AVX2 + FMA or AVX-512), off elsewhere.
     pub gravcal_kernels: bool,
 }
 
@@ -80,7 +82,9 @@ impl Default for RuntimeOptions {
             batch: 1,
             threads: 1,
             nhwc: true,
-            gravcal_kernels: true,
+            // Only where our ops have a SIMD kernel (x86-64 with AVX2 + FMA or AVX-512);
+            // elsewhere (aarch64: tract has NEON kernels) tract's own lowering.
+            gravcal_kernels: Kernel::best(|_| true) != Kernel::Portable,
         }
     }
 }
