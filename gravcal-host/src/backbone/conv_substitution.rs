@@ -258,3 +258,18 @@ pub(crate) fn test_values(n: usize, seed: u32) -> Vec<f32> {
         })
         .collect()
 }
+
+/// The largest absolute difference between two equally long outputs, for the ops' tests;
+/// infinite where either holds a NaN (the tests fill outputs with NaN first, so a value an op
+/// failed to write shows, where `f32::max` would skip it).
+#[cfg(test)]
+pub(crate) fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| {
+            let d = (x - y).abs();
+            if d.is_nan() { f32::INFINITY } else { d }
+        })
+        .fold(0.0f32, f32::max)
+}

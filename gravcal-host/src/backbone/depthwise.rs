@@ -426,7 +426,7 @@ pub fn substitute_depthwise(model: &mut TypedModel) -> TractResult<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::backbone::conv_substitution::test_values;
+    use crate::backbone::conv_substitution::{max_abs_diff, test_values};
 
     /// Direct definition: every output point the bias plus every in-bounds tap.
     fn reference(op: &DepthwiseNhwc, input: &[f32], batch: usize) -> Vec<f32> {
@@ -507,11 +507,7 @@ mod tests {
             for kernel in kernels {
                 let mut got = vec![f32::NAN; batch * oh * ow * c];
                 op.run_with(&input, &mut got, batch, kernel).unwrap();
-                let worst = got
-                    .iter()
-                    .zip(&want)
-                    .map(|(a, b)| (a - b).abs())
-                    .fold(0.0f32, f32::max);
+                let worst = max_abs_diff(&got, &want);
                 assert!(
                     worst < 1e-5,
                     "case {i} {kernel:?}: worst difference {worst}"

@@ -408,7 +408,7 @@ pub fn substitute_pointwise(model: &mut TypedModel) -> TractResult<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::backbone::conv_substitution::test_values;
+    use crate::backbone::conv_substitution::{max_abs_diff, test_values};
 
     #[test]
     fn matches_the_definition_for_every_kernel_here() {
@@ -461,11 +461,7 @@ mod tests {
             for kernel in kernels {
                 let mut got = vec![f32::NAN; pixels * o];
                 op.run_with(&x, residual, &mut got, kernel).unwrap();
-                let worst = got
-                    .iter()
-                    .zip(&want)
-                    .map(|(a, b)| (a - b).abs())
-                    .fold(0.0f32, f32::max);
+                let worst = max_abs_diff(&got, &want);
                 assert!(
                     worst < 1e-5,
                     "case {i} {kernel:?}: worst difference {worst}"

@@ -409,7 +409,7 @@ pub fn substitute_stems(model: &mut TypedModel) -> TractResult<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::backbone::conv_substitution::test_values;
+    use crate::backbone::conv_substitution::{max_abs_diff, test_values};
 
     /// Direct definition on the unpadded input, in f64.
     fn reference(op: &StemConv, input: &[f32], batch: usize) -> Vec<f32> {
@@ -500,11 +500,7 @@ mod tests {
             for kernel in kernels {
                 let mut got = vec![f32::NAN; want.len()];
                 op.run_with(&input, &mut got, batch, kernel).unwrap();
-                let worst = got
-                    .iter()
-                    .zip(&want)
-                    .map(|(a, b)| (a - b).abs())
-                    .fold(0.0f32, f32::max);
+                let worst = max_abs_diff(&got, &want);
                 assert!(
                     worst < 1e-5,
                     "case {i} {kernel:?}: worst difference {worst}"
