@@ -5,10 +5,17 @@
 //! packed into panels first (`OptMatMulPack`, ~2-3 ms of a batch-1 Lite0 run here) and whose
 //! kernels reach ~30 GMAC/s on average over Lite0's shapes (the small-k ones far less). Here
 //! the activations are already `[pixels, K]` rows in channel-last layout, so the kernel reads
-//! them in place: a tile of 12 pixels × 32 output channels (AVX-512F; 8 × 8 with AVX2 + FMA)
-//! accumulates in registers over K, each activation broadcast once per tile and each weight
-//! row loaded once per tile, then bias, clamp and residual are applied before the store.
-//! Other CPUs run a plain loop.
+//! them in place; the weights are packed once, when the op is made, into panels of 16 output
+//! channels (`[panel][K][16]`, one 64-byte line per input channel, zero past the last
+//! channel), so that a tile reads one contiguous stream per panel. Strided weight rows had
+//! aliased in the L1 cache: rows 4-5 KiB apart (O = 1152, 1280) fall into a handful of sets.
+//! A tile of 12 pixels × 2 panels (AVX-512F; 6 × 2 half-panels with AVX2 + FMA) accumulates in
+//! registers over K, each activation broadcast once per tile; a last odd panel gets a tile of
+//! 24 pixels × 1 panel (AVX2: 12 × 1 half-panel), so a 16- or 40-channel output does not
+//! compute a zero half. Bias, clamp and residual are applied before the store. Every output
+//! is `bias` then one fused multiply-add per input channel in order, whatever the kernel,
+//! tile or thread split (the portable loop multiplies and adds separately). Other CPUs run a
+//! plain loop.
 
 use std::sync::Arc;
 
@@ -19,13 +26,23 @@ use super::conv_substitution::{
     Kernel, conv_operands, output_tensor, same_bits, same_clamp, substitute,
 };
 
+/// Output channels per weight panel: one AVX-512 register, one cache line.
+const PANEL: usize = 16;
+
+/// One input channel's weights for the [`PANEL`] output channels of a panel.
+#[derive(Debug, Clone, Copy)]
+#[repr(C, align(64))]
+struct Line([f32; PANEL]);
+
 /// 1×1 convolution of `[…, K]` f32 rows to `[…, O]` rows; then, in this order, an optional
 /// clamp and an optional residual (a second input of the output's shape) added.
 #[derive(Debug, Clone)]
 pub struct PointwiseNhwc {
-    /// Weights, `weights[k · O + o]`.
-    weights: Arc<[f32]>,
-    bias: Arc<[f32]>,
+    /// Weights in panels: `panels[p · K + k].0[j]` is input channel `k`'s weight for output
+    /// channel `p · PANEL + j` (zero from `O` on).
+    panels: Arc<[Line]>,
+    /// Bias per output channel, zero-padded to whole panels.
+    bias: Arc<[Line]>,
     in_channels: usize,
     out_channels: usize,
     clamp: Option<(f32, f32)>,
@@ -34,19 +51,26 @@ pub struct PointwiseNhwc {
 
 impl PartialEq for PointwiseNhwc {
     fn eq(&self, other: &Self) -> bool {
+        let flat = |lines: &[Line]| lines.iter().flat_map(|l| l.0).collect::<Vec<_>>();
         (self.in_channels, self.out_channels, self.residual)
             == (other.in_channels, other.out_channels, other.residual)
-            && same_bits(&self.weights, &other.weights)
-            && same_bits(&self.bias, &other.bias)
+            && same_bits(&flat(&self.panels), &flat(&other.panels))
+            && same_bits(&flat(&self.bias), &flat(&other.bias))
             && same_clamp(self.clamp, other.clamp)
     }
 }
 impl Eq for PointwiseNhwc {}
 
-/// Pixels per AVX-512 tile: 12 × 2 accumulators, 2 weight registers, 1 broadcast.
+/// Pixels per AVX-512 tile of two panels: 12 × 2 accumulators, 2 weight registers, 1 broadcast.
 const TILE_512: usize = 12;
-/// Pixels per AVX2 tile: 8 accumulators.
-const TILE_256: usize = 8;
+/// Pixels per AVX-512 tile of one panel: 24 accumulators.
+const TILE_512_ONE: usize = 24;
+/// Pixels per AVX2 tile of a whole panel (two registers): 12 accumulators of 16.
+const TILE_256: usize = 6;
+/// Pixels per AVX2 tile of a half panel: 12 accumulators.
+const TILE_256_HALF: usize = 12;
+/// Pixels per tile for what is left after the full tiles, before single pixels.
+const TILE_REST: usize = 4;
 
 /// What a kernel reads and writes for `pixels` rows.
 struct Rows<'a> {
@@ -60,17 +84,29 @@ impl PointwiseNhwc {
     /// An op from weights `[K, O]` (row-major) and a bias per output channel; `None` when the
     /// lengths do not match.
     pub fn new(weights: Vec<f32>, bias: Vec<f32>, in_channels: usize) -> Option<Self> {
-        let out_channels = bias.len();
-        (in_channels > 0 && out_channels > 0 && weights.len() == in_channels * out_channels).then(
-            || PointwiseNhwc {
-                weights: weights.into(),
-                bias: bias.into(),
-                in_channels,
-                out_channels,
-                clamp: None,
-                residual: false,
-            },
-        )
+        let (k_n, o_n) = (in_channels, bias.len());
+        if k_n == 0 || o_n == 0 || weights.len() != k_n * o_n {
+            return None;
+        }
+        let n_panels = o_n.div_ceil(PANEL);
+        let line = |values: &dyn Fn(usize) -> f32, p: usize| {
+            Line(std::array::from_fn(|j| {
+                let o = p * PANEL + j;
+                if o < o_n { values(o) } else { 0.0 }
+            }))
+        };
+        let panels: Arc<[Line]> = (0..n_panels * k_n)
+            .map(|i| line(&|o| weights[(i % k_n) * o_n + o], i / k_n))
+            .collect();
+        let bias: Arc<[Line]> = (0..n_panels).map(|p| line(&|o| bias[o], p)).collect();
+        Some(PointwiseNhwc {
+            panels,
+            bias,
+            in_channels,
+            out_channels: o_n,
+            clamp: None,
+            residual: false,
+        })
     }
 
     /// The same op with `clamp(lo, hi)` applied to its output; `None` once a residual is
@@ -147,10 +183,13 @@ impl PointwiseNhwc {
         let (lo, hi) = self.clamp.unwrap_or((f32::NEG_INFINITY, f32::INFINITY));
         for p in 0..rows.pixels {
             let out = &mut rows.out[p * o_n..][..o_n];
-            out.copy_from_slice(&self.bias);
-            for (k, &x) in rows.x[p * k_n..][..k_n].iter().enumerate() {
-                for (o, w) in out.iter_mut().zip(&self.weights[k * o_n..][..o_n]) {
-                    *o += x * w;
+            let x = &rows.x[p * k_n..][..k_n];
+            for (panel, (out, bias)) in out.chunks_mut(PANEL).zip(self.bias.iter()).enumerate() {
+                out.copy_from_slice(&bias.0[..out.len()]);
+                for (&x, w) in x.iter().zip(&self.panels[panel * k_n..]) {
+                    for (o, w) in out.iter_mut().zip(&w.0) {
+                        *o += x * w;
+                    }
                 }
             }
             for (i, o) in out.iter_mut().enumerate() {
@@ -159,144 +198,179 @@ impl PointwiseNhwc {
         }
     }
 
-    /// Output channels in chunks of 32 (two registers; the last chunk masked), pixels in
-    /// tiles of [`TILE_512`] then one at a time.
+    /// Panels two at a time in tiles of [`TILE_512`] pixels, a last odd panel in tiles of
+    /// [`TILE_512_ONE`]; the pixels left in tiles of [`TILE_REST`], then one at a time.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
-    unsafe fn rows_avx512(&self, rows: Rows) {
-        use std::arch::x86_64::*;
-        let (k_n, o_n) = (self.in_channels, self.out_channels);
-        let (lo, hi) = self.clamp.unwrap_or((f32::NEG_INFINITY, f32::INFINITY));
-        let (vlo, vhi) = (_mm512_set1_ps(lo), _mm512_set1_ps(hi));
-        let (x, w, b) = (rows.x.as_ptr(), self.weights.as_ptr(), self.bias.as_ptr());
-        let res = rows.residual.map(<[f32]>::as_ptr);
-        let out = rows.out.as_mut_ptr();
-        let mask = |n: usize| -> __mmask16 { if n >= 16 { 0xffff } else { (1u16 << n) - 1 } };
-        // SAFETY: the masks keep every weight, bias, residual and output access inside its
-        // row of `o_n` values; pixel and `k` indices stay below `pixels` and `k_n`.
+    unsafe fn rows_avx512(&self, mut rows: Rows) {
+        let n_panels = self.out_channels.div_ceil(PANEL);
+        let mut panel = 0;
+        // SAFETY (all): the callee's contract — `panel + NP <= n_panels`, `rows` from `run_with`.
         unsafe {
-            let finish = |acc: __m512, m: __mmask16, at: usize| {
-                let mut v = _mm512_min_ps(_mm512_max_ps(acc, vlo), vhi);
-                if let Some(r) = res {
-                    v = _mm512_add_ps(v, _mm512_maskz_loadu_ps(m, r.add(at)));
-                }
-                _mm512_mask_storeu_ps(out.add(at), m, v);
-            };
-            let mut c0 = 0;
-            while c0 < o_n {
-                let (m0, m1) = (mask(o_n - c0), mask((o_n - c0).saturating_sub(16)));
-                let (b0, b1) = (
-                    _mm512_maskz_loadu_ps(m0, b.add(c0)),
-                    _mm512_maskz_loadu_ps(m1, b.add(c0 + 16)),
-                );
-                let mut p0 = 0;
-                while p0 + TILE_512 <= rows.pixels {
-                    let mut a0 = [b0; TILE_512];
-                    let mut a1 = [b1; TILE_512];
-                    let xr = x.add(p0 * k_n);
-                    for k in 0..k_n {
-                        let wr = w.add(k * o_n + c0);
-                        let w0 = _mm512_maskz_loadu_ps(m0, wr);
-                        let w1 = _mm512_maskz_loadu_ps(m1, wr.add(16));
-                        for j in 0..TILE_512 {
-                            let xv = _mm512_set1_ps(*xr.add(j * k_n + k));
-                            a0[j] = _mm512_fmadd_ps(xv, w0, a0[j]);
-                            a1[j] = _mm512_fmadd_ps(xv, w1, a1[j]);
-                        }
-                    }
-                    for j in 0..TILE_512 {
-                        let at = (p0 + j) * o_n + c0;
-                        finish(a0[j], m0, at);
-                        if m1 != 0 {
-                            finish(a1[j], m1, at + 16);
-                        }
-                    }
-                    p0 += TILE_512;
-                }
-                while p0 < rows.pixels {
-                    let (mut a0, mut a1) = (b0, b1);
-                    let xr = x.add(p0 * k_n);
-                    for k in 0..k_n {
-                        let wr = w.add(k * o_n + c0);
-                        let xv = _mm512_set1_ps(*xr.add(k));
-                        a0 = _mm512_fmadd_ps(xv, _mm512_maskz_loadu_ps(m0, wr), a0);
-                        a1 = _mm512_fmadd_ps(xv, _mm512_maskz_loadu_ps(m1, wr.add(16)), a1);
-                    }
-                    let at = p0 * o_n + c0;
-                    finish(a0, m0, at);
-                    if m1 != 0 {
-                        finish(a1, m1, at + 16);
-                    }
-                    p0 += 1;
-                }
-                c0 += 32;
+            while panel + 2 <= n_panels {
+                let p0 = self.tiles_avx512::<TILE_512, 2>(&mut rows, panel, 0);
+                let p0 = self.tiles_avx512::<TILE_REST, 2>(&mut rows, panel, p0);
+                self.tiles_avx512::<1, 2>(&mut rows, panel, p0);
+                panel += 2;
+            }
+            if panel < n_panels {
+                let p0 = self.tiles_avx512::<TILE_512_ONE, 1>(&mut rows, panel, 0);
+                let p0 = self.tiles_avx512::<TILE_REST, 1>(&mut rows, panel, p0);
+                self.tiles_avx512::<1, 1>(&mut rows, panel, p0);
             }
         }
     }
 
-    /// Output channels in chunks of 8 (the rest one at a time), pixels in tiles of
-    /// [`TILE_256`] then one at a time.
+    /// Output channels of panels `panel..panel + NP` for pixels from `p0` on, in tiles of
+    /// `T` pixels while a whole tile fits; returns the first pixel not done.
+    ///
+    /// # Safety
+    /// AVX-512F is present; `panel + NP` panels exist; `rows` was checked by `run_with`.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn tiles_avx512<const T: usize, const NP: usize>(
+        &self,
+        rows: &mut Rows,
+        panel: usize,
+        mut p0: usize,
+    ) -> usize {
+        use std::arch::x86_64::*;
+        let (k_n, o_n) = (self.in_channels, self.out_channels);
+        let (lo, hi) = self.clamp.unwrap_or((f32::NEG_INFINITY, f32::INFINITY));
+        let (vlo, vhi) = (_mm512_set1_ps(lo), _mm512_set1_ps(hi));
+        let x = rows.x.as_ptr();
+        let res = rows.residual.map(<[f32]>::as_ptr);
+        let out = rows.out.as_mut_ptr();
+        // Output channels of each panel that exist, as a lane mask.
+        let masks: [__mmask16; NP] = std::array::from_fn(|n| {
+            let valid = (o_n - (panel + n) * PANEL).min(PANEL);
+            (((1u32 << valid) - 1) & 0xffff) as __mmask16
+        });
+        // SAFETY: panel lines `(panel + n) · K + k` exist for `n < NP`, `k < K`; pixel indices
+        // stay below `pixels` and `k` below `K`; the masks keep residual and output accesses
+        // inside each pixel's row of `O` values.
+        unsafe {
+            let w: [*const f32; NP] =
+                std::array::from_fn(|n| self.panels.as_ptr().add((panel + n) * k_n).cast());
+            let bias: [__m512; NP] =
+                std::array::from_fn(|n| _mm512_load_ps(self.bias[panel + n].0.as_ptr()));
+            while p0 + T <= rows.pixels {
+                let mut acc = [bias; T];
+                let xr = x.add(p0 * k_n);
+                for k in 0..k_n {
+                    let wv: [__m512; NP] =
+                        std::array::from_fn(|n| _mm512_load_ps(w[n].add(k * PANEL)));
+                    for (j, acc) in acc.iter_mut().enumerate() {
+                        let xv = _mm512_set1_ps(*xr.add(j * k_n + k));
+                        for n in 0..NP {
+                            acc[n] = _mm512_fmadd_ps(xv, wv[n], acc[n]);
+                        }
+                    }
+                }
+                for (j, acc) in acc.iter().enumerate() {
+                    for n in 0..NP {
+                        let at = (p0 + j) * o_n + (panel + n) * PANEL;
+                        let mut v = _mm512_min_ps(_mm512_max_ps(acc[n], vlo), vhi);
+                        if let Some(r) = res {
+                            v = _mm512_add_ps(v, _mm512_maskz_loadu_ps(masks[n], r.add(at)));
+                        }
+                        _mm512_mask_storeu_ps(out.add(at), masks[n], v);
+                    }
+                }
+                p0 += T;
+            }
+        }
+        p0
+    }
+
+    /// Whole panels in tiles of [`TILE_256`] pixels, a last panel of at most 8 channels in
+    /// tiles of [`TILE_256_HALF`]; the pixels left in tiles of [`TILE_REST`], then one at a
+    /// time.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn rows_avx2(&self, rows: Rows) {
+    unsafe fn rows_avx2(&self, mut rows: Rows) {
+        let n_panels = self.out_channels.div_ceil(PANEL);
+        // SAFETY (all): the callee's contract — `panel < n_panels`, `rows` from `run_with`.
+        unsafe {
+            for panel in 0..n_panels {
+                if self.out_channels - panel * PANEL > PANEL / 2 {
+                    let p0 = self.tiles_avx2::<TILE_256, 2>(&mut rows, panel, 0);
+                    let p0 = self.tiles_avx2::<TILE_REST, 2>(&mut rows, panel, p0);
+                    self.tiles_avx2::<1, 2>(&mut rows, panel, p0);
+                } else {
+                    let p0 = self.tiles_avx2::<TILE_256_HALF, 1>(&mut rows, panel, 0);
+                    let p0 = self.tiles_avx2::<TILE_REST, 1>(&mut rows, panel, p0);
+                    self.tiles_avx2::<1, 1>(&mut rows, panel, p0);
+                }
+            }
+        }
+    }
+
+    /// The first `8 · H` output channels of panel `panel` for pixels from `p0` on, in tiles
+    /// of `T` pixels while a whole tile fits; returns the first pixel not done.
+    ///
+    /// # Safety
+    /// AVX2 and FMA are present; the panel exists and its channels past `8 · H` do not;
+    /// `rows` was checked by `run_with`.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn tiles_avx2<const T: usize, const H: usize>(
+        &self,
+        rows: &mut Rows,
+        panel: usize,
+        mut p0: usize,
+    ) -> usize {
         use std::arch::x86_64::*;
         let (k_n, o_n) = (self.in_channels, self.out_channels);
         let (lo, hi) = self.clamp.unwrap_or((f32::NEG_INFINITY, f32::INFINITY));
         let (vlo, vhi) = (_mm256_set1_ps(lo), _mm256_set1_ps(hi));
-        let (x, w, b) = (rows.x.as_ptr(), self.weights.as_ptr(), self.bias.as_ptr());
+        let x = rows.x.as_ptr();
         let res = rows.residual.map(<[f32]>::as_ptr);
         let out = rows.out.as_mut_ptr();
-        // SAFETY: `c0 + 8 <= o_n` (then `c < o_n`) keeps every weight, bias, residual and
-        // output access inside its row; pixel and `k` indices stay below `pixels` and `k_n`.
+        // Output channels of each half that exist, as a lane mask (all ones: -1).
+        let masks: [__m256i; H] = std::array::from_fn(|h| {
+            let valid = (o_n - panel * PANEL - h * 8).min(8) as i32;
+            _mm256_cmpgt_epi32(
+                _mm256_set1_epi32(valid),
+                _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
+            )
+        });
+        // SAFETY: panel lines `panel · K + k` exist for `k < K`; pixel indices stay below
+        // `pixels` and `k` below `K`; the masks keep residual and output accesses inside
+        // each pixel's row of `O` values.
         unsafe {
-            let finish = |acc: __m256, at: usize| {
-                let mut v = _mm256_min_ps(_mm256_max_ps(acc, vlo), vhi);
-                if let Some(r) = res {
-                    v = _mm256_add_ps(v, _mm256_loadu_ps(r.add(at)));
-                }
-                _mm256_storeu_ps(out.add(at), v);
-            };
-            let mut c0 = 0;
-            while c0 + 8 <= o_n {
-                let b0 = _mm256_loadu_ps(b.add(c0));
-                let mut p0 = 0;
-                while p0 + TILE_256 <= rows.pixels {
-                    let mut a = [b0; TILE_256];
-                    let xr = x.add(p0 * k_n);
-                    for k in 0..k_n {
-                        let wv = _mm256_loadu_ps(w.add(k * o_n + c0));
-                        for (j, acc) in a.iter_mut().enumerate() {
-                            *acc = _mm256_fmadd_ps(_mm256_set1_ps(*xr.add(j * k_n + k)), wv, *acc);
+            let w: *const f32 = self.panels.as_ptr().add(panel * k_n).cast();
+            let bias: [__m256; H] =
+                std::array::from_fn(|h| _mm256_load_ps(self.bias[panel].0.as_ptr().add(h * 8)));
+            while p0 + T <= rows.pixels {
+                let mut acc = [bias; T];
+                let xr = x.add(p0 * k_n);
+                for k in 0..k_n {
+                    let wv: [__m256; H] =
+                        std::array::from_fn(|h| _mm256_load_ps(w.add(k * PANEL + h * 8)));
+                    for (j, acc) in acc.iter_mut().enumerate() {
+                        let xv = _mm256_set1_ps(*xr.add(j * k_n + k));
+                        for h in 0..H {
+                            acc[h] = _mm256_fmadd_ps(xv, wv[h], acc[h]);
                         }
                     }
-                    for (j, acc) in a.iter().enumerate() {
-                        finish(*acc, (p0 + j) * o_n + c0);
-                    }
-                    p0 += TILE_256;
                 }
-                while p0 < rows.pixels {
-                    let mut acc = b0;
-                    let xr = x.add(p0 * k_n);
-                    for k in 0..k_n {
-                        let wv = _mm256_loadu_ps(w.add(k * o_n + c0));
-                        acc = _mm256_fmadd_ps(_mm256_set1_ps(*xr.add(k)), wv, acc);
+                for (j, acc) in acc.iter().enumerate() {
+                    for h in 0..H {
+                        let at = (p0 + j) * o_n + panel * PANEL + h * 8;
+                        let mut v = _mm256_min_ps(_mm256_max_ps(acc[h], vlo), vhi);
+                        if let Some(r) = res {
+                            v = _mm256_add_ps(v, _mm256_maskload_ps(r.add(at), masks[h]));
+                        }
+                        _mm256_maskstore_ps(out.add(at), masks[h], v);
                     }
-                    finish(acc, p0 * o_n + c0);
-                    p0 += 1;
                 }
-                c0 += 8;
-            }
-            for c in c0..o_n {
-                for p in 0..rows.pixels {
-                    let mut acc = *b.add(c);
-                    for k in 0..k_n {
-                        acc = (*x.add(p * k_n + k)).mul_add(*w.add(k * o_n + c), acc);
-                    }
-                    let v = acc.max(lo).min(hi) + res.map_or(0.0, |r| *r.add(p * o_n + c));
-                    *out.add(p * o_n + c) = v;
-                }
+                p0 += T;
             }
         }
+        p0
     }
 }
 
@@ -421,16 +495,16 @@ mod tests {
             (30, 7, 96),
             (49, 33, 17),
             (12, 8, 32),
+            (53, 5, 24),
+            (29, 12, 48),
+            (17, 9, 8),
+            (31, 20, 56),
         ]
         .iter()
         .enumerate()
         {
-            let mut op = PointwiseNhwc::new(
-                test_values(k * o, i as u32),
-                test_values(o, 10 + i as u32),
-                k,
-            )
-            .unwrap();
+            let (weights, bias) = (test_values(k * o, i as u32), test_values(o, 10 + i as u32));
+            let mut op = PointwiseNhwc::new(weights.clone(), bias.clone(), k).unwrap();
             if i % 2 == 0 {
                 op = op
                     .with_clamp(0.0, 6.0)
@@ -451,14 +525,14 @@ mod tests {
             let want: Vec<f32> = (0..pixels * o)
                 .map(|idx| {
                     let (p, oc) = (idx / o, idx % o);
-                    let acc = (0..k).fold(op.bias[oc] as f64, |a, ci| {
-                        a + x[p * k + ci] as f64 * op.weights[ci * o + oc] as f64
+                    let acc = (0..k).fold(bias[oc] as f64, |a, ci| {
+                        a + x[p * k + ci] as f64 * weights[ci * o + oc] as f64
                     });
                     (acc as f32).max(lo).min(hi) + residual.map_or(0.0, |r| r[idx])
                 })
                 .collect();
-            let kernels = Kernel::all_here();
-            for kernel in kernels {
+            let mut simd: Option<Vec<u32>> = None;
+            for kernel in Kernel::all_here() {
                 let mut got = vec![f32::NAN; pixels * o];
                 op.run_with(&x, residual, &mut got, kernel).unwrap();
                 let worst = max_abs_diff(&got, &want);
@@ -466,6 +540,11 @@ mod tests {
                     worst < 1e-5,
                     "case {i} {kernel:?}: worst difference {worst}"
                 );
+                // The SIMD kernels compute the same fused multiply-adds in the same order.
+                if kernel != Kernel::Portable {
+                    let bits: Vec<u32> = got.iter().map(|v| v.to_bits()).collect();
+                    assert_eq!(simd.get_or_insert_with(|| bits.clone()), &bits, "case {i}");
+                }
             }
         }
     }
