@@ -17,7 +17,10 @@
 //! tile or thread split (the portable loop multiplies and adds separately). Other CPUs run a
 //! plain loop.
 
+use std::ops::Range;
 use std::sync::Arc;
+
+use tract_linalg::multithread;
 
 use tract_onnx::prelude::*;
 use tract_onnx::tract_core::internal::*;
@@ -72,13 +75,37 @@ const TILE_256_HALF: usize = 12;
 /// Pixels per tile for what is left after the full tiles, before single pixels.
 const TILE_REST: usize = 4;
 
-/// What a kernel reads and writes for `pixels` rows.
+/// What one task reads and writes: `pixels` rows of the input (and residual), and, of the
+/// same rows of the output, the channels of panels `panels`.
 struct Rows<'a> {
     x: &'a [f32],
     residual: Option<&'a [f32]>,
-    out: &'a mut [f32],
+    /// The first of `pixels` output rows of `O` values; other tasks may write the other
+    /// panels of these rows, so this task writes through a pointer, never a slice.
+    out: *mut f32,
     pixels: usize,
+    panels: Range<usize>,
 }
+
+/// The output buffer shared by the tasks of one run, which write disjoint parts of it.
+#[derive(Clone, Copy)]
+struct SharedOut(*mut f32);
+// SAFETY: tasks write disjoint (pixel range × panel range) blocks, and `run_with` waits for
+// all of them before the buffer is used again.
+unsafe impl Send for SharedOut {}
+unsafe impl Sync for SharedOut {}
+impl SharedOut {
+    fn at(self, offset: usize) -> *mut f32 {
+        // SAFETY: callers pass offsets inside the buffer (`run_with` checked its length).
+        unsafe { self.0.add(offset) }
+    }
+}
+
+/// Pixels per task are a multiple of this (every tile size divides it), so that a split
+/// does not leave tiles part-empty.
+const TASK_PIXELS: usize = 24;
+/// Tasks per thread when a run is split, for load balance.
+const TASKS_PER_THREAD: usize = 4;
 
 impl PointwiseNhwc {
     /// An op from weights `[K, O]` (row-major) and a bias per output channel; `None` when the
@@ -154,46 +181,69 @@ impl PointwiseNhwc {
             residual.map(<[f32]>::len) == self.residual.then_some(pixels * o),
             "pointwise residual length"
         );
-        // Pixels split over the run's tract executor (one thread unless the backbone was
-        // loaded with more); each pixel's values do not depend on the split.
         let work = out.len() * k;
-        tract_linalg::multithread::par_chunks_mut(out, o, work, |first, chunk| {
-            let n = chunk.len() / o;
+        let threads = multithread::current_executor_threads();
+        let threshold = multithread::current_threading_element_threshold();
+        let tasks = split(pixels, o.div_ceil(PANEL), threads, work / threshold.max(1));
+        let shared = SharedOut(out.as_mut_ptr());
+        let run = |(px, panels): (Range<usize>, Range<usize>)| {
             let rows = Rows {
-                x: &x[first * k..(first + n) * k],
-                residual: residual.map(|r| &r[first * o..(first + n) * o]),
-                out: chunk,
-                pixels: n,
+                x: &x[px.start * k..px.end * k],
+                residual: residual.map(|r| &r[px.start * o..px.end * o]),
+                out: shared.at(px.start * o),
+                pixels: px.len(),
+                panels,
             };
             match kernel {
-                // SAFETY (both): `run` checked the CPU features; the lengths are checked
-                // above and the slices cut to the chunk.
+                // SAFETY (all): `run` checked the CPU features; the lengths are checked
+                // above, the slices cut to the task's pixels, and the tasks' blocks of the
+                // output are disjoint.
                 #[cfg(target_arch = "x86_64")]
                 Kernel::Avx512 => unsafe { self.rows_avx512(rows) },
                 #[cfg(target_arch = "x86_64")]
                 Kernel::Avx2 => unsafe { self.rows_avx2(rows) },
-                Kernel::Portable => self.rows_portable(rows),
+                Kernel::Portable => unsafe { self.rows_portable(rows) },
             }
-            Ok(())
-        })
+        };
+        // Over the run's tract executor (one thread unless the backbone was loaded with
+        // more); each output value is the same whatever the split.
+        use rayon::prelude::*;
+        match multithread::current_tract_executor() {
+            multithread::Executor::MultiThread(pool) if tasks.len() > 1 => {
+                pool.install(|| tasks.into_par_iter().for_each(run))
+            }
+            multithread::Executor::RayonGlobal if tasks.len() > 1 => {
+                tasks.into_par_iter().for_each(run)
+            }
+            _ => tasks.into_iter().for_each(run),
+        }
+        Ok(())
     }
 
-    fn rows_portable(&self, rows: Rows) {
+    /// # Safety
+    /// `rows.out` points at `rows.pixels` rows of `O` values that no other thread touches in
+    /// the panels `rows.panels`.
+    unsafe fn rows_portable(&self, rows: Rows) {
         let (k_n, o_n) = (self.in_channels, self.out_channels);
         let (lo, hi) = self.clamp.unwrap_or((f32::NEG_INFINITY, f32::INFINITY));
+        let mut acc = [0.0f32; PANEL];
         for p in 0..rows.pixels {
-            let out = &mut rows.out[p * o_n..][..o_n];
             let x = &rows.x[p * k_n..][..k_n];
-            for (panel, (out, bias)) in out.chunks_mut(PANEL).zip(self.bias.iter()).enumerate() {
-                out.copy_from_slice(&bias.0[..out.len()]);
+            for panel in rows.panels.clone() {
+                let c0 = panel * PANEL;
+                let valid = (o_n - c0).min(PANEL);
+                acc.copy_from_slice(&self.bias[panel].0);
                 for (&x, w) in x.iter().zip(&self.panels[panel * k_n..]) {
-                    for (o, w) in out.iter_mut().zip(&w.0) {
-                        *o += x * w;
+                    for (a, w) in acc.iter_mut().zip(&w.0) {
+                        *a += x * w;
                     }
                 }
-            }
-            for (i, o) in out.iter_mut().enumerate() {
-                *o = o.max(lo).min(hi) + rows.residual.map_or(0.0, |r| r[p * o_n + i]);
+                for (j, a) in acc[..valid].iter().enumerate() {
+                    let at = p * o_n + c0 + j;
+                    let v = a.max(lo).min(hi) + rows.residual.map_or(0.0, |r| r[at]);
+                    // SAFETY: `at` is inside this task's rows and panels (the caller's contract).
+                    unsafe { *rows.out.add(at) = v };
+                }
             }
         }
     }
@@ -202,21 +252,20 @@ impl PointwiseNhwc {
     /// [`TILE_512_ONE`]; the pixels left in tiles of [`TILE_REST`], then one at a time.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
-    unsafe fn rows_avx512(&self, mut rows: Rows) {
-        let n_panels = self.out_channels.div_ceil(PANEL);
-        let mut panel = 0;
-        // SAFETY (all): the callee's contract — `panel + NP <= n_panels`, `rows` from `run_with`.
+    unsafe fn rows_avx512(&self, rows: Rows) {
+        let (mut panel, end) = (rows.panels.start, rows.panels.end);
+        // SAFETY (all): the callee's contract — `panel + NP <= end`, `rows` from `run_with`.
         unsafe {
-            while panel + 2 <= n_panels {
-                let p0 = self.tiles_avx512::<TILE_512, 2>(&mut rows, panel, 0);
-                let p0 = self.tiles_avx512::<TILE_REST, 2>(&mut rows, panel, p0);
-                self.tiles_avx512::<1, 2>(&mut rows, panel, p0);
+            while panel + 2 <= end {
+                let p0 = self.tiles_avx512::<TILE_512, 2>(&rows, panel, 0);
+                let p0 = self.tiles_avx512::<TILE_REST, 2>(&rows, panel, p0);
+                self.tiles_avx512::<1, 2>(&rows, panel, p0);
                 panel += 2;
             }
-            if panel < n_panels {
-                let p0 = self.tiles_avx512::<TILE_512_ONE, 1>(&mut rows, panel, 0);
-                let p0 = self.tiles_avx512::<TILE_REST, 1>(&mut rows, panel, p0);
-                self.tiles_avx512::<1, 1>(&mut rows, panel, p0);
+            if panel < end {
+                let p0 = self.tiles_avx512::<TILE_512_ONE, 1>(&rows, panel, 0);
+                let p0 = self.tiles_avx512::<TILE_REST, 1>(&rows, panel, p0);
+                self.tiles_avx512::<1, 1>(&rows, panel, p0);
             }
         }
     }
@@ -231,7 +280,7 @@ impl PointwiseNhwc {
     #[inline]
     unsafe fn tiles_avx512<const T: usize, const NP: usize>(
         &self,
-        rows: &mut Rows,
+        rows: &Rows,
         panel: usize,
         mut p0: usize,
     ) -> usize {
@@ -241,7 +290,7 @@ impl PointwiseNhwc {
         let (vlo, vhi) = (_mm512_set1_ps(lo), _mm512_set1_ps(hi));
         let x = rows.x.as_ptr();
         let res = rows.residual.map(<[f32]>::as_ptr);
-        let out = rows.out.as_mut_ptr();
+        let out = rows.out;
         // Output channels of each panel that exist, as a lane mask.
         let masks: [__mmask16; NP] = std::array::from_fn(|n| {
             let valid = (o_n - (panel + n) * PANEL).min(PANEL);
@@ -289,19 +338,18 @@ impl PointwiseNhwc {
     /// time.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn rows_avx2(&self, mut rows: Rows) {
-        let n_panels = self.out_channels.div_ceil(PANEL);
-        // SAFETY (all): the callee's contract — `panel < n_panels`, `rows` from `run_with`.
+    unsafe fn rows_avx2(&self, rows: Rows) {
+        // SAFETY (all): the callee's contract — `panel` one of the task's, `rows` from `run_with`.
         unsafe {
-            for panel in 0..n_panels {
+            for panel in rows.panels.clone() {
                 if self.out_channels - panel * PANEL > PANEL / 2 {
-                    let p0 = self.tiles_avx2::<TILE_256, 2>(&mut rows, panel, 0);
-                    let p0 = self.tiles_avx2::<TILE_REST, 2>(&mut rows, panel, p0);
-                    self.tiles_avx2::<1, 2>(&mut rows, panel, p0);
+                    let p0 = self.tiles_avx2::<TILE_256, 2>(&rows, panel, 0);
+                    let p0 = self.tiles_avx2::<TILE_REST, 2>(&rows, panel, p0);
+                    self.tiles_avx2::<1, 2>(&rows, panel, p0);
                 } else {
-                    let p0 = self.tiles_avx2::<TILE_256_HALF, 1>(&mut rows, panel, 0);
-                    let p0 = self.tiles_avx2::<TILE_REST, 1>(&mut rows, panel, p0);
-                    self.tiles_avx2::<1, 1>(&mut rows, panel, p0);
+                    let p0 = self.tiles_avx2::<TILE_256_HALF, 1>(&rows, panel, 0);
+                    let p0 = self.tiles_avx2::<TILE_REST, 1>(&rows, panel, p0);
+                    self.tiles_avx2::<1, 1>(&rows, panel, p0);
                 }
             }
         }
@@ -318,7 +366,7 @@ impl PointwiseNhwc {
     #[inline]
     unsafe fn tiles_avx2<const T: usize, const H: usize>(
         &self,
-        rows: &mut Rows,
+        rows: &Rows,
         panel: usize,
         mut p0: usize,
     ) -> usize {
@@ -328,7 +376,7 @@ impl PointwiseNhwc {
         let (vlo, vhi) = (_mm256_set1_ps(lo), _mm256_set1_ps(hi));
         let x = rows.x.as_ptr();
         let res = rows.residual.map(<[f32]>::as_ptr);
-        let out = rows.out.as_mut_ptr();
+        let out = rows.out;
         // Output channels of each half that exist, as a lane mask (all ones: -1).
         let masks: [__m256i; H] = std::array::from_fn(|h| {
             let valid = (o_n - panel * PANEL - h * 8).min(8) as i32;
@@ -372,6 +420,37 @@ impl PointwiseNhwc {
         }
         p0
     }
+}
+
+/// The tasks of a run over `pixels` rows and `panels` panels on `threads` threads with
+/// `work_units` units of work (tract's threading threshold; under 2: one task): blocks of
+/// (pixel range, panel range) covering everything once. Pixels split first, in multiples of
+/// [`TASK_PIXELS`]; when there are too few (the 7 × 7 layers), panels split too, in even
+/// counts (the AVX-512 tile takes two).
+fn split(
+    pixels: usize,
+    panels: usize,
+    threads: usize,
+    work_units: usize,
+) -> Vec<(Range<usize>, Range<usize>)> {
+    let wanted = (TASKS_PER_THREAD * threads).min(work_units);
+    if threads < 2 || wanted < 2 {
+        return vec![(0..pixels, 0..panels)];
+    }
+    let by_pixels = (pixels / (2 * TASK_PIXELS)).clamp(1, wanted);
+    let chunk = pixels.div_ceil(by_pixels).next_multiple_of(TASK_PIXELS);
+    let by_panels = (wanted / pixels.div_ceil(chunk)).clamp(1, panels.div_ceil(2));
+    let panel_chunk = panels.div_ceil(by_panels).next_multiple_of(2);
+    let mut tasks = Vec::new();
+    for p0 in (0..pixels).step_by(chunk) {
+        for q0 in (0..panels).step_by(panel_chunk) {
+            tasks.push((
+                p0..(p0 + chunk).min(pixels),
+                q0..(q0 + panel_chunk).min(panels),
+            ));
+        }
+    }
+    tasks
 }
 
 impl Op for PointwiseNhwc {
@@ -546,6 +625,62 @@ mod tests {
                     assert_eq!(simd.get_or_insert_with(|| bits.clone()), &bits, "case {i}");
                 }
             }
+        }
+    }
+
+    #[test]
+    fn splits_cover_every_block_once_with_even_panel_boundaries() {
+        for &(pixels, panels, threads, units) in &[
+            (12544, 6, 2, 1000),
+            (49, 72, 2, 300),
+            (49, 1, 2, 300),
+            (196, 42, 3, 300),
+            (1, 5, 2, 300),
+            (784, 3, 2, 1),
+            (30, 7, 1, 300),
+        ] {
+            let tasks = split(pixels, panels, threads, units);
+            let mut seen = vec![0u8; pixels * panels];
+            for (px, pn) in &tasks {
+                assert!(
+                    pn.start % 2 == 0 && px.start % TASK_PIXELS == 0,
+                    "{tasks:?}"
+                );
+                for p in px.clone() {
+                    for q in pn.clone() {
+                        seen[p * panels + q] += 1;
+                    }
+                }
+            }
+            assert!(seen.iter().all(|&n| n == 1), "{pixels} {panels}: {tasks:?}");
+            assert!(tasks.len() <= (TASKS_PER_THREAD * threads).max(1));
+            if threads < 2 || units < 2 {
+                assert_eq!(tasks.len(), 1);
+            }
+        }
+        // A 7 × 7 layer on two threads splits its panels, not its 49 pixels.
+        let tasks = split(49, 72, 2, 300);
+        assert!(tasks.len() >= 2 && tasks.iter().all(|(px, _)| *px == (0..49)));
+    }
+
+    #[test]
+    fn threads_give_the_same_bits() {
+        let (pixels, k, o) = (49, 40, 200);
+        let op = PointwiseNhwc::new(test_values(k * o, 1), test_values(o, 2), k)
+            .unwrap()
+            .with_clamp(0.0, 6.0)
+            .unwrap();
+        let x = test_values(pixels * k, 3);
+        for kernel in Kernel::all_here() {
+            let mut one = vec![f32::NAN; pixels * o];
+            op.run_with(&x, None, &mut one, kernel).unwrap();
+            let mut two = vec![f32::NAN; pixels * o];
+            multithread::multithread_tract_scope(multithread::Executor::multithread(2), || {
+                op.run_with(&x, None, &mut two, kernel)
+            })
+            .unwrap();
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&one), bits(&two), "{kernel:?}");
         }
     }
 
