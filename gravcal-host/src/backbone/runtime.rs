@@ -102,6 +102,8 @@ pub struct BackboneOutput {
 #[derive(Debug, Clone)]
 pub struct Backbone {
     plan: Arc<TypedRunnableModel>,
+    /// The thread pool of the plan when `threads > 1`.
+    executor: Option<tract_linalg::multithread::Executor>,
     manifest: Manifest,
     path: PathBuf,
     options: RuntimeOptions,
@@ -154,9 +156,10 @@ impl Backbone {
         }
         let feature_shape = dims[1..].to_vec();
         let feature_dim = feature_shape.iter().product();
+        let executor = (options.threads > 1)
+            .then(|| tract_linalg::multithread::Executor::multithread(options.threads));
         let run_options = RunOptions {
-            executor: (options.threads > 1)
-                .then(|| tract_linalg::multithread::Executor::multithread(options.threads)),
+            executor: executor.clone(),
             ..Default::default()
         };
         let plan = typed
@@ -164,6 +167,7 @@ impl Backbone {
             .map_err(load_err(path))?;
         Ok(Backbone {
             plan,
+            executor,
             manifest,
             path: path.to_path_buf(),
             options,
@@ -260,25 +264,35 @@ impl Backbone {
         }
         let tensor = Tensor::from_shape(&[n, 3, h, w], input)
             .map_err(|e| BackboneError::Run(format!("{e:#}")))?;
-        let out = self
-            .plan
-            .run(tvec!(tensor.into()))
-            .map_err(|e| BackboneError::Run(format!("{e:#}")))?;
-        let rows = |t: &TValue| -> Result<Vec<Vec<f32>>, BackboneError> {
-            let view = t
-                .to_plain_array_view::<f32>()
+        let run = || -> Result<BackboneOutput, BackboneError> {
+            let out = self
+                .plan
+                .run(tvec!(tensor.into()))
                 .map_err(|e| BackboneError::Run(format!("{e:#}")))?;
-            let c = view.len() / n.max(1);
-            let flat: Vec<f32> = view.iter().copied().collect();
-            Ok(flat.chunks_exact(c.max(1)).map(<[f32]>::to_vec).collect())
+            let rows = |t: &TValue| -> Result<Vec<Vec<f32>>, BackboneError> {
+                let view = t
+                    .to_plain_array_view::<f32>()
+                    .map_err(|e| BackboneError::Run(format!("{e:#}")))?;
+                let c = view.len() / n.max(1);
+                let flat: Vec<f32> = view.iter().copied().collect();
+                Ok(flat.chunks_exact(c.max(1)).map(<[f32]>::to_vec).collect())
+            };
+            let features = rows(&out[0])?;
+            let logits = if self.manifest.logits_output.is_some() && out.len() > 1 {
+                Some(rows(&out[1])?)
+            } else {
+                None
+            };
+            Ok(BackboneOutput { features, logits })
         };
-        let features = rows(&out[0])?;
-        let logits = if self.manifest.logits_output.is_some() && out.len() > 1 {
-            Some(rows(&out[1])?)
-        } else {
-            None
-        };
-        Ok(BackboneOutput { features, logits })
+        match &self.executor {
+            // The whole run on a worker of the plan's pool: each op's parallel part then
+            // starts from inside the pool instead of waking it from outside and sleeping
+            // until it is done (two thread hand-offs per op, which at batch 1 cost more
+            // than the second thread gained).
+            Some(tract_linalg::multithread::Executor::MultiThread(pool)) => pool.install(run),
+            _ => run(),
+        }
     }
 
     /// The optimized tract plan (for profiling).
