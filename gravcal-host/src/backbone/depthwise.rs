@@ -4,8 +4,9 @@
 //! Why: in channel-last (NHWC) layout tract 0.23 has a vector kernel for the depthwise inner
 //! loop on aarch64 and wasm only; on x86-64 it runs a generic loop compiled for the baseline
 //! instruction set (SSE2, no FMA), ~6.5 GMAC/s here, a quarter of the backbone's time. This op
-//! keeps 64 (AVX-512F) or 32 (AVX2 + FMA) channels of accumulators in registers across the taps
-//! of one output point and picks the widest kernel the CPU has at run time, so the binary stays
+//! keeps accumulators in registers across the taps — 64 channels of four output points at once
+//! with AVX-512F (each tap's weights loaded once for the four), 32 channels of one point with
+//! AVX2 + FMA — and picks the widest kernel the CPU has at run time, so the binary stays
 //! portable (other CPUs run a plain loop). The clamp that follows every depthwise convolution of
 //! EfficientNet-Lite (ReLU6) is applied before the store instead of in a separate pass.
 //!
@@ -219,55 +220,101 @@ fn run_portable(run: &Run, out: &mut [f32], c: usize) {
     }
 }
 
-/// Per point: 64 channels in four registers, then 16 at a time with a mask.
+/// Output points four at a time (then one at a time), each block of up to 64 channels in
+/// four registers per point (a last block of up to 32 or 16 channels in two or one, masked):
+/// each tap's weights are loaded once for the four points, 1.25 loads per multiply-add
+/// instead of 2, and 16 independent accumulations hide the multiply-add latency.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn run_avx512(run: &Run, out: &mut [f32], c: usize) {
+    let n = out.len() / c;
+    let o = out.as_mut_ptr();
+    let mut i = 0;
+    // SAFETY (all): points `i..i + P` are in the run and `o` has their `c` values each.
+    unsafe {
+        while i + 4 <= n {
+            points_avx512::<4>(run, o, c, i);
+            i += 4;
+        }
+        while i < n {
+            points_avx512::<1>(run, o, c, i);
+            i += 1;
+        }
+    }
+}
+
+/// Points `i..i + P` of the run, every channel.
+///
+/// # Safety
+/// AVX-512F is present; the points are in the run; `out` holds the run's `c` values per point.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn points_avx512<const P: usize>(run: &Run, out: *mut f32, c: usize, i: usize) {
+    let mut c0 = 0;
+    // SAFETY (all): the callee's contract, with `c0 < c`.
+    unsafe {
+        while c0 < c {
+            let rest = c - c0;
+            if rest > 32 {
+                channels_avx512::<P, 4>(run, out, c, i, c0);
+                c0 += 64;
+            } else if rest > 16 {
+                channels_avx512::<P, 2>(run, out, c, i, c0);
+                c0 += 32;
+            } else {
+                channels_avx512::<P, 1>(run, out, c, i, c0);
+                c0 += 16;
+            }
+        }
+    }
+}
+
+/// Channels `c0..c0 + 16 · R` (those below `c`) of points `i..i + P`.
+///
+/// # Safety
+/// As [`points_avx512`], and `c0 < c`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn channels_avx512<const P: usize, const R: usize>(
+    run: &Run,
+    out: *mut f32,
+    c: usize,
+    i: usize,
+    c0: usize,
+) {
     use std::arch::x86_64::*;
     let (taps, bias) = (run.taps.as_ptr(), run.bias.as_ptr());
     let (lo, hi) = (_mm512_set1_ps(run.lo), _mm512_set1_ps(run.hi));
-    let clamp = |v| _mm512_min_ps(_mm512_max_ps(v, lo), hi);
-    for (i, out) in out.chunks_exact_mut(c).enumerate() {
-        let img = run.image[run.shift + i * run.step..].as_ptr();
-        let o = out.as_mut_ptr();
-        let mut c0 = 0;
-        // SAFETY: `c0 + 64 <= c` (resp. the mask) keeps every access inside the `c` values
-        // the caller guarantees at each offset.
-        unsafe {
-            while c0 + 64 <= c {
-                let mut a = [
-                    _mm512_loadu_ps(bias.add(c0)),
-                    _mm512_loadu_ps(bias.add(c0 + 16)),
-                    _mm512_loadu_ps(bias.add(c0 + 32)),
-                    _mm512_loadu_ps(bias.add(c0 + 48)),
-                ];
-                for &(xo, wo) in run.list {
-                    let (x, w) = (img.add(xo + c0), taps.add(wo + c0));
-                    for (j, acc) in a.iter_mut().enumerate() {
-                        let xv = _mm512_loadu_ps(x.add(16 * j));
-                        *acc = _mm512_fmadd_ps(xv, _mm512_loadu_ps(w.add(16 * j)), *acc);
-                    }
+    let masks: [__mmask16; R] = std::array::from_fn(|r| {
+        let valid = c.saturating_sub(c0 + 16 * r).min(16);
+        (((1u32 << valid) - 1) & 0xffff) as __mmask16
+    });
+    // SAFETY: the masks keep every channel index below `c`; every tap in `run.list` is in
+    // bounds for every point of the run (the caller's contract), so `c` values are readable
+    // at each point's offset.
+    unsafe {
+        let img: [*const f32; P] =
+            std::array::from_fn(|p| run.image.as_ptr().add(run.shift + (i + p) * run.step + c0));
+        let b: [__m512; R] =
+            std::array::from_fn(|r| _mm512_maskz_loadu_ps(masks[r], bias.add(c0 + 16 * r)));
+        let mut acc = [b; P];
+        for &(xo, wo) in run.list {
+            let w: [__m512; R] = std::array::from_fn(|r| {
+                _mm512_maskz_loadu_ps(masks[r], taps.add(wo + c0 + 16 * r))
+            });
+            for (p, acc) in acc.iter_mut().enumerate() {
+                for r in 0..R {
+                    let xv = _mm512_maskz_loadu_ps(masks[r], img[p].add(xo + 16 * r));
+                    acc[r] = _mm512_fmadd_ps(xv, w[r], acc[r]);
                 }
-                for (j, acc) in a.iter().enumerate() {
-                    _mm512_storeu_ps(o.add(c0 + 16 * j), clamp(*acc));
-                }
-                c0 += 64;
             }
-            while c0 < c {
-                let rest = (c - c0).min(16);
-                let m: __mmask16 = if rest == 16 {
-                    0xffff
-                } else {
-                    (1u16 << rest) - 1
-                };
-                let mut acc = _mm512_maskz_loadu_ps(m, bias.add(c0));
-                for &(xo, wo) in run.list {
-                    let xv = _mm512_maskz_loadu_ps(m, img.add(xo + c0));
-                    let wv = _mm512_maskz_loadu_ps(m, taps.add(wo + c0));
-                    acc = _mm512_fmadd_ps(xv, wv, acc);
-                }
-                _mm512_mask_storeu_ps(o.add(c0), m, clamp(acc));
-                c0 += rest;
+        }
+        for (p, acc) in acc.iter().enumerate() {
+            for r in 0..R {
+                let v = _mm512_min_ps(_mm512_max_ps(acc[r], lo), hi);
+                _mm512_mask_storeu_ps(out.add((i + p) * c + c0 + 16 * r), masks[r], v);
             }
         }
     }
@@ -475,6 +522,8 @@ mod tests {
             (32, 5, 1, (2, 2), (6, 6)),
             (45, 5, 2, (1, 2), (11, 10)),
             (96, 3, 2, (0, 1), (8, 8)),
+            (144, 3, 1, (1, 1), (7, 13)),
+            (240, 5, 1, (2, 2), (9, 9)),
         ]
         .iter()
         .enumerate()
@@ -504,6 +553,7 @@ mod tests {
             let want = reference(&op, &input, batch);
             let kernels = Kernel::all_here();
             eprintln!("kernels tested here: {kernels:?}");
+            let mut simd: Option<Vec<u32>> = None;
             for kernel in kernels {
                 let mut got = vec![f32::NAN; batch * oh * ow * c];
                 op.run_with(&input, &mut got, batch, kernel).unwrap();
@@ -512,6 +562,11 @@ mod tests {
                     worst < 1e-5,
                     "case {i} {kernel:?}: worst difference {worst}"
                 );
+                // The SIMD kernels compute the same fused multiply-adds in the same order.
+                if kernel != Kernel::Portable {
+                    let bits: Vec<u32> = got.iter().map(|v| v.to_bits()).collect();
+                    assert_eq!(simd.get_or_insert_with(|| bits.clone()), &bits, "case {i}");
+                }
             }
         }
     }
