@@ -4,9 +4,8 @@
 //! Why: in channel-last (NHWC) layout tract 0.23 has a vector kernel for the depthwise inner
 //! loop on aarch64 and wasm only; on x86-64 it runs a generic loop compiled for the baseline
 //! instruction set (SSE2, no FMA), ~6.5 GMAC/s here, a quarter of the backbone's time. This op
-//! keeps accumulators in registers across the taps — 64 channels of four output points at once
-//! with AVX-512F (each tap's weights loaded once for the four), 32 channels of one point with
-//! AVX2 + FMA — and picks the widest kernel the CPU has at run time, so the binary stays
+//! keeps accumulators in registers across the taps of four output points at once (64 channels
+//! with AVX-512F, 16 with AVX2 + FMA; each tap's weights loaded once for the four) and picks the widest kernel the CPU has at run time, so the binary stays
 //! portable (other CPUs run a plain loop). The clamp that follows every depthwise convolution of
 //! EfficientNet-Lite (ReLU6) is applied before the store instead of in a separate pass.
 //!
@@ -320,56 +319,99 @@ unsafe fn channels_avx512<const P: usize, const R: usize>(
     }
 }
 
-/// Per point: 32 channels in four registers, then 8 at a time, then one at a time.
+/// Output points four at a time (then one at a time), channels 16 at a time in two
+/// registers per point, then 8 in one, then one at a time: as [`run_avx512`], each tap's
+/// weights loaded once for the four points.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn run_avx2(run: &Run, out: &mut [f32], c: usize) {
+    let n = out.len() / c;
+    let o = out.as_mut_ptr();
+    let mut i = 0;
+    // SAFETY (all): points `i..i + P` are in the run and `o` has their `c` values each.
+    unsafe {
+        while i + 4 <= n {
+            points_avx2::<4>(run, o, c, i);
+            i += 4;
+        }
+        while i < n {
+            points_avx2::<1>(run, o, c, i);
+            i += 1;
+        }
+    }
+}
+
+/// Points `i..i + P` of the run, every channel.
+///
+/// # Safety
+/// AVX2 and FMA are present; the points are in the run; `out` holds the run's `c` values
+/// per point.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn points_avx2<const P: usize>(run: &Run, out: *mut f32, c: usize, i: usize) {
+    let mut c0 = 0;
+    // SAFETY (all): the callee's contract, with `c0 + 8 · R <= c` (resp. `c0 < c`).
+    unsafe {
+        while c0 + 16 <= c {
+            channels_avx2::<P, 2>(run, out, c, i, c0);
+            c0 += 16;
+        }
+        if c0 + 8 <= c {
+            channels_avx2::<P, 1>(run, out, c, i, c0);
+            c0 += 8;
+        }
+        for p in i..i + P {
+            let img = run.image.as_ptr().add(run.shift + p * run.step);
+            for ch in c0..c {
+                let mut acc = *run.bias.get_unchecked(ch);
+                for &(xo, wo) in run.list {
+                    acc = (*img.add(xo + ch)).mul_add(*run.taps.get_unchecked(wo + ch), acc);
+                }
+                *out.add(p * c + ch) = acc.max(run.lo).min(run.hi);
+            }
+        }
+    }
+}
+
+/// Channels `c0..c0 + 8 · R` of points `i..i + P`.
+///
+/// # Safety
+/// As [`points_avx2`], and `c0 + 8 · R <= c`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn channels_avx2<const P: usize, const R: usize>(
+    run: &Run,
+    out: *mut f32,
+    c: usize,
+    i: usize,
+    c0: usize,
+) {
     use std::arch::x86_64::*;
     let (taps, bias) = (run.taps.as_ptr(), run.bias.as_ptr());
     let (lo, hi) = (_mm256_set1_ps(run.lo), _mm256_set1_ps(run.hi));
-    let clamp = |v| _mm256_min_ps(_mm256_max_ps(v, lo), hi);
-    for (i, out) in out.chunks_exact_mut(c).enumerate() {
-        let img = run.image[run.shift + i * run.step..].as_ptr();
-        let o = out.as_mut_ptr();
-        let mut c0 = 0;
-        // SAFETY: `c0 + 32 <= c` / `c0 + 8 <= c` / `c0 < c` keep every access inside the
-        // `c` values the caller guarantees at each offset.
-        unsafe {
-            while c0 + 32 <= c {
-                let mut a = [
-                    _mm256_loadu_ps(bias.add(c0)),
-                    _mm256_loadu_ps(bias.add(c0 + 8)),
-                    _mm256_loadu_ps(bias.add(c0 + 16)),
-                    _mm256_loadu_ps(bias.add(c0 + 24)),
-                ];
-                for &(xo, wo) in run.list {
-                    let (x, w) = (img.add(xo + c0), taps.add(wo + c0));
-                    for (j, acc) in a.iter_mut().enumerate() {
-                        let xv = _mm256_loadu_ps(x.add(8 * j));
-                        *acc = _mm256_fmadd_ps(xv, _mm256_loadu_ps(w.add(8 * j)), *acc);
-                    }
+    // SAFETY: `c0 + 8 · R <= c` keeps every channel index below `c`; every tap in
+    // `run.list` is in bounds for every point of the run (the caller's contract).
+    unsafe {
+        let img: [*const f32; P] =
+            std::array::from_fn(|p| run.image.as_ptr().add(run.shift + (i + p) * run.step + c0));
+        let b: [__m256; R] = std::array::from_fn(|r| _mm256_loadu_ps(bias.add(c0 + 8 * r)));
+        let mut acc = [b; P];
+        for &(xo, wo) in run.list {
+            let w: [__m256; R] =
+                std::array::from_fn(|r| _mm256_loadu_ps(taps.add(wo + c0 + 8 * r)));
+            for (p, acc) in acc.iter_mut().enumerate() {
+                for r in 0..R {
+                    let xv = _mm256_loadu_ps(img[p].add(xo + 8 * r));
+                    acc[r] = _mm256_fmadd_ps(xv, w[r], acc[r]);
                 }
-                for (j, acc) in a.iter().enumerate() {
-                    _mm256_storeu_ps(o.add(c0 + 8 * j), clamp(*acc));
-                }
-                c0 += 32;
             }
-            while c0 + 8 <= c {
-                let mut acc = _mm256_loadu_ps(bias.add(c0));
-                for &(xo, wo) in run.list {
-                    let xv = _mm256_loadu_ps(img.add(xo + c0));
-                    acc = _mm256_fmadd_ps(xv, _mm256_loadu_ps(taps.add(wo + c0)), acc);
-                }
-                _mm256_storeu_ps(o.add(c0), clamp(acc));
-                c0 += 8;
-            }
-            while c0 < c {
-                let mut acc = *bias.add(c0);
-                for &(xo, wo) in run.list {
-                    acc = (*img.add(xo + c0)).mul_add(*taps.add(wo + c0), acc);
-                }
-                *o.add(c0) = acc.max(run.lo).min(run.hi);
-                c0 += 1;
+        }
+        for (p, acc) in acc.iter().enumerate() {
+            for r in 0..R {
+                let v = _mm256_min_ps(_mm256_max_ps(acc[r], lo), hi);
+                _mm256_storeu_ps(out.add((i + p) * c + c0 + 8 * r), v);
             }
         }
     }
