@@ -409,8 +409,8 @@ unsafe fn channels_avx2<const P: usize, const R: usize>(
             }
         }
         for (p, acc) in acc.iter().enumerate() {
-            for r in 0..R {
-                let v = _mm256_min_ps(_mm256_max_ps(acc[r], lo), hi);
+            for (r, acc) in acc.iter().enumerate() {
+                let v = _mm256_min_ps(_mm256_max_ps(*acc, lo), hi);
                 _mm256_storeu_ps(out.add((i + p) * c + c0 + 8 * r), v);
             }
         }
