@@ -439,8 +439,11 @@ fn split(
     }
     let by_pixels = (pixels / (2 * TASK_PIXELS)).clamp(1, wanted);
     let chunk = pixels.div_ceil(by_pixels).next_multiple_of(TASK_PIXELS);
-    let by_panels = (wanted / pixels.div_ceil(chunk)).clamp(1, panels.div_ceil(2));
-    let panel_chunk = panels.div_ceil(by_panels).next_multiple_of(2);
+    // Pairs of panels per task: small tasks (up to twice as many as wanted), so that the
+    // threads' shares come out even (10 pairs over 8 wanted tasks: 10 tasks of one pair, not
+    // 5 of two, which 2 threads would share 3 : 2).
+    let by_panels = (2 * wanted / pixels.div_ceil(chunk)).max(1);
+    let panel_chunk = 2 * (panels.div_ceil(2) / by_panels).max(1);
     let mut tasks = Vec::new();
     for p0 in (0..pixels).step_by(chunk) {
         for q0 in (0..panels).step_by(panel_chunk) {
@@ -653,14 +656,22 @@ mod tests {
                 }
             }
             assert!(seen.iter().all(|&n| n == 1), "{pixels} {panels}: {tasks:?}");
-            assert!(tasks.len() <= (TASKS_PER_THREAD * threads).max(1));
+            assert!(tasks.len() <= 4 * (TASKS_PER_THREAD * threads).max(1));
             if threads < 2 || units < 2 {
                 assert_eq!(tasks.len(), 1);
             }
         }
-        // A 7 × 7 layer on two threads splits its panels, not its 49 pixels.
-        let tasks = split(49, 72, 2, 300);
-        assert!(tasks.len() >= 2 && tasks.iter().all(|(px, _)| *px == (0..49)));
+        // A 7 × 7 layer on two threads splits its panels, not its 49 pixels, into an even
+        // number of equal tasks.
+        for panels in [20, 72, 80] {
+            let tasks = split(49, panels, 2, 300);
+            assert!(tasks.len() >= 2 && tasks.iter().all(|(px, _)| *px == (0..49)));
+            assert!(
+                tasks.len().is_multiple_of(2)
+                    && tasks.iter().all(|(_, p)| p.len() == tasks[0].1.len()),
+                "{panels}: {tasks:?}"
+            );
+        }
     }
 
     #[test]
