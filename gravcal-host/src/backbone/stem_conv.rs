@@ -178,29 +178,39 @@ impl StemConv {
                 hi,
             };
             let out = &mut output[n * out_len..(n + 1) * out_len];
-            match kernel {
-                // SAFETY (both): `run` checked the CPU features and that the output channels
-                // are a multiple of the vector width; `is_consistent` keeps every window
-                // inside the padded input.
-                #[cfg(target_arch = "x86_64")]
-                Kernel::Avx512 => unsafe { image_avx512(&img, out) },
-                #[cfg(target_arch = "x86_64")]
-                Kernel::Avx2 => unsafe { image_avx2(&img, out) },
-                Kernel::Portable => image_portable(&img, out),
-            }
+            // Output rows split over the run's tract executor (one thread unless the
+            // backbone was loaded with more); each row's values do not depend on the split.
+            let row_len = ow * g.out_channels;
+            let work = out_len * offsets.len();
+            tract_linalg::multithread::par_chunks_mut(out, row_len, work, |first, rows| {
+                match kernel {
+                    // SAFETY (both): `run` checked the CPU features and that the output
+                    // channels are a multiple of the vector width; `is_consistent` keeps
+                    // every window inside the padded input; `rows` holds whole output rows
+                    // from row `first` on.
+                    #[cfg(target_arch = "x86_64")]
+                    Kernel::Avx512 => unsafe { image_avx512(&img, rows, first) },
+                    #[cfg(target_arch = "x86_64")]
+                    Kernel::Avx2 => unsafe { image_avx2(&img, rows, first) },
+                    Kernel::Portable => image_portable(&img, rows, first),
+                }
+                Ok(())
+            })?;
         }
         Ok(())
     }
 }
 
-fn image_portable(img: &Image, out: &mut [f32]) {
+/// Output rows `first..` of one image into `out` (whole rows).
+fn image_portable(img: &Image, out: &mut [f32], first: usize) {
     let g = img.g;
-    let (o_n, (oh, ow), (sh, sw)) = (g.out_channels, g.output, g.stride);
+    let (o_n, ow, (sh, sw)) = (g.out_channels, g.output.1, g.stride);
     let wp = g.padded().1;
-    for oy in 0..oh {
+    for (r, out_row) in out.chunks_exact_mut(ow * o_n).enumerate() {
+        let oy = first + r;
         for ox in 0..ow {
             let base = oy * sh * wp + ox * sw;
-            let out = &mut out[(oy * ow + ox) * o_n..][..o_n];
+            let out = &mut out_row[ox * o_n..][..o_n];
             out.copy_from_slice(img.bias);
             for (t, &off) in img.offsets.iter().enumerate() {
                 let x = img.padded[base + off];
@@ -223,10 +233,11 @@ macro_rules! simd_image_kernel {
      $set1:ident, $fmadd:ident, $max:ident, $min:ident) => {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = $feature)]
-        unsafe fn $name(img: &Image, out: &mut [f32]) {
+        unsafe fn $name(img: &Image, out: &mut [f32], first: usize) {
             use std::arch::x86_64::*;
             let g = img.g;
-            let (o_n, (oh, ow), (sh, sw)) = (g.out_channels, g.output, g.stride);
+            let (o_n, ow, (sh, sw)) = (g.out_channels, g.output.1, g.stride);
+            let rows = out.len() / (ow * o_n);
             let wp = g.padded().1;
             let (x, w, b, o) = (
                 img.padded.as_ptr(),
@@ -238,8 +249,8 @@ macro_rules! simd_image_kernel {
             // SAFETY: every window lies inside the padded input (`is_consistent`), every
             // output point has `o_n` values, and `o_n` is a multiple of the lane count.
             unsafe {
-                for oy in 0..oh {
-                    let row = oy * sh * wp;
+                for r in 0..rows {
+                    let row = (first + r) * sh * wp;
                     for cb in (0..o_n).step_by($lanes) {
                         let mut ox = 0;
                         while ox + POINTS <= ow {
@@ -252,7 +263,7 @@ macro_rules! simd_image_kernel {
                                 }
                             }
                             for (j, a) in acc.iter().enumerate() {
-                                let dst = o.add((oy * ow + ox + j) * o_n + cb);
+                                let dst = o.add((r * ow + ox + j) * o_n + cb);
                                 $store(dst, $min($max(*a, lo), hi));
                             }
                             ox += POINTS;
@@ -263,7 +274,7 @@ macro_rules! simd_image_kernel {
                                 let wv = $load(w.add(t * o_n + cb));
                                 a = $fmadd($set1(*x.add(row + ox * sw + off)), wv, a);
                             }
-                            $store(o.add((oy * ow + ox) * o_n + cb), $min($max(a, lo), hi));
+                            $store(o.add((r * ow + ox) * o_n + cb), $min($max(a, lo), hi));
                             ox += 1;
                         }
                     }
