@@ -63,7 +63,7 @@ pub fn retain_freed_buffers() {
 pub struct RuntimeOptions {
     /// Images per run.
     pub batch: usize,
-    /// Threads for tract's matrix products (1: no thread pool).
+    /// Threads for the plan's convolutions and matrix products (1: no thread pool).
     pub threads: usize,
     /// Run convolutions channel-last: tract's `conv_nhwc` rewrite before optimization.
     /// Default on: it makes tract's depthwise convolutions 2-3× faster (see BACKBONE.md).
