@@ -157,17 +157,33 @@ impl StemConv {
             .map(|(ci, ky, kx)| (ci * hp + ky) * wp + kx)
             .collect();
         let (lo, hi) = self.clamp.unwrap_or((f32::NEG_INFINITY, f32::INFINITY));
-        let mut padded = vec![0f32; c * hp * wp];
+        let mut padded: Vec<f32> = Vec::with_capacity(c * hp * wp);
         let image_len = c * ih * iw;
         let out_len = oh * ow * g.out_channels;
         for n in 0..batch {
             let src = &input[n * image_len..(n + 1) * image_len];
-            for ci in 0..c {
-                for y in 0..ih {
-                    let row = ((ci * hp + y + g.pad_before.0) * wp) + g.pad_before.1;
-                    padded[row..row + iw].copy_from_slice(&src[(ci * ih + y) * iw..][..iw]);
+            let rows = |ci: usize| src[ci * ih * iw..(ci + 1) * ih * iw].chunks_exact(iw);
+            if n == 0 {
+                // Written once each: the zero border around the first image's rows.
+                for ci in 0..c {
+                    padded.resize(padded.len() + g.pad_before.0 * wp, 0.0);
+                    for row in rows(ci) {
+                        padded.resize(padded.len() + g.pad_before.1, 0.0);
+                        padded.extend_from_slice(row);
+                        padded.resize(padded.len() + g.pad_after.1, 0.0);
+                    }
+                    padded.resize(padded.len() + g.pad_after.0 * wp, 0.0);
+                }
+            } else {
+                // The border stays zero; only the rows change.
+                for ci in 0..c {
+                    for (y, row) in rows(ci).enumerate() {
+                        let at = ((ci * hp + y + g.pad_before.0) * wp) + g.pad_before.1;
+                        padded[at..at + iw].copy_from_slice(row);
+                    }
                 }
             }
+            ensure!(padded.len() == c * hp * wp, "stem padded input length");
             let img = Image {
                 padded: &padded,
                 weights: &self.weights,
