@@ -95,9 +95,11 @@ struct SharedOut(*mut f32);
 unsafe impl Send for SharedOut {}
 unsafe impl Sync for SharedOut {}
 impl SharedOut {
+    /// The pointer `offset` values on (a method, so that closures capture the whole
+    /// `Sync` wrapper, not its raw pointer field); writing through it is the caller's
+    /// responsibility.
     fn at(self, offset: usize) -> *mut f32 {
-        // SAFETY: callers pass offsets inside the buffer (`run_with` checked its length).
-        unsafe { self.0.add(offset) }
+        self.0.wrapping_add(offset)
     }
 }
 
