@@ -245,6 +245,37 @@ pub(crate) unsafe fn output_tensor(
     Ok(tvec!(out.into_tvalue()))
 }
 
+/// Runs an op with each of `kernels` into a NaN-filled output of `want.len()` values and
+/// checks every result against `want` (the op's f64 definition) within 1e-5, and that the
+/// SIMD kernels give the same bits: they compute the same fused multiply-adds in the same
+/// order. `case` names the test case in failures.
+#[cfg(test)]
+pub(crate) fn check_kernels(
+    kernels: &[Kernel],
+    want: &[f32],
+    case: usize,
+    mut run: impl FnMut(Kernel, &mut [f32]),
+) {
+    let mut simd: Option<Vec<u32>> = None;
+    for &kernel in kernels {
+        let mut got = vec![f32::NAN; want.len()];
+        run(kernel, &mut got);
+        let worst = max_abs_diff(&got, want);
+        assert!(
+            worst < 1e-5,
+            "case {case} {kernel:?}: worst difference {worst}"
+        );
+        if kernel != Kernel::Portable {
+            let bits: Vec<u32> = got.iter().map(|v| v.to_bits()).collect();
+            assert_eq!(
+                simd.get_or_insert_with(|| bits.clone()),
+                &bits,
+                "case {case} {kernel:?}"
+            );
+        }
+    }
+}
+
 /// Deterministic values in [-1, 1] for the ops' tests.
 #[cfg(test)]
 pub(crate) fn test_values(n: usize, seed: u32) -> Vec<f32> {
@@ -263,7 +294,7 @@ pub(crate) fn test_values(n: usize, seed: u32) -> Vec<f32> {
 /// infinite where either holds a NaN (the tests fill outputs with NaN first, so a value an op
 /// failed to write shows, where `f32::max` would skip it).
 #[cfg(test)]
-pub(crate) fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len());
     a.iter()
         .zip(b)

@@ -515,7 +515,7 @@ pub fn substitute_depthwise(model: &mut TypedModel) -> TractResult<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::backbone::conv_substitution::{max_abs_diff, test_values};
+    use crate::backbone::conv_substitution::{check_kernels, test_values};
 
     /// Direct definition: every output point the bias plus every in-bounds tap.
     fn reference(op: &DepthwiseNhwc, input: &[f32], batch: usize) -> Vec<f32> {
@@ -595,21 +595,9 @@ mod tests {
             let want = reference(&op, &input, batch);
             let kernels = Kernel::all_here();
             eprintln!("kernels tested here: {kernels:?}");
-            let mut simd: Option<Vec<u32>> = None;
-            for kernel in kernels {
-                let mut got = vec![f32::NAN; batch * oh * ow * c];
-                op.run_with(&input, &mut got, batch, kernel).unwrap();
-                let worst = max_abs_diff(&got, &want);
-                assert!(
-                    worst < 1e-5,
-                    "case {i} {kernel:?}: worst difference {worst}"
-                );
-                // The SIMD kernels compute the same fused multiply-adds in the same order.
-                if kernel != Kernel::Portable {
-                    let bits: Vec<u32> = got.iter().map(|v| v.to_bits()).collect();
-                    assert_eq!(simd.get_or_insert_with(|| bits.clone()), &bits, "case {i}");
-                }
-            }
+            check_kernels(&kernels, &want, i, |kernel, got| {
+                op.run_with(&input, got, batch, kernel).unwrap()
+            });
         }
     }
 

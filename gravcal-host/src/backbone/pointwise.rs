@@ -566,7 +566,7 @@ pub fn substitute_pointwise(model: &mut TypedModel) -> TractResult<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::backbone::conv_substitution::{max_abs_diff, test_values};
+    use crate::backbone::conv_substitution::{check_kernels, test_values};
 
     #[test]
     fn matches_the_definition_for_every_kernel_here() {
@@ -615,21 +615,9 @@ mod tests {
                     (acc as f32).max(lo).min(hi) + residual.map_or(0.0, |r| r[idx])
                 })
                 .collect();
-            let mut simd: Option<Vec<u32>> = None;
-            for kernel in Kernel::all_here() {
-                let mut got = vec![f32::NAN; pixels * o];
-                op.run_with(&x, residual, &mut got, kernel).unwrap();
-                let worst = max_abs_diff(&got, &want);
-                assert!(
-                    worst < 1e-5,
-                    "case {i} {kernel:?}: worst difference {worst}"
-                );
-                // The SIMD kernels compute the same fused multiply-adds in the same order.
-                if kernel != Kernel::Portable {
-                    let bits: Vec<u32> = got.iter().map(|v| v.to_bits()).collect();
-                    assert_eq!(simd.get_or_insert_with(|| bits.clone()), &bits, "case {i}");
-                }
-            }
+            check_kernels(&Kernel::all_here(), &want, i, |kernel, got| {
+                op.run_with(&x, residual, got, kernel).unwrap()
+            });
         }
     }
 

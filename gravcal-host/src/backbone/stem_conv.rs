@@ -436,7 +436,7 @@ pub fn substitute_stems(model: &mut TypedModel) -> TractResult<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::backbone::conv_substitution::{max_abs_diff, test_values};
+    use crate::backbone::conv_substitution::{check_kernels, test_values};
 
     /// Direct definition on the unpadded input, in f64.
     fn reference(op: &StemConv, input: &[f32], batch: usize) -> Vec<f32> {
@@ -524,15 +524,9 @@ mod tests {
                 .filter(|k| o.is_multiple_of(k.lanes()))
                 .collect();
             eprintln!("case {i}: kernels {kernels:?}");
-            for kernel in kernels {
-                let mut got = vec![f32::NAN; want.len()];
-                op.run_with(&input, &mut got, batch, kernel).unwrap();
-                let worst = max_abs_diff(&got, &want);
-                assert!(
-                    worst < 1e-5,
-                    "case {i} {kernel:?}: worst difference {worst}"
-                );
-            }
+            check_kernels(&kernels, &want, i, |kernel, got| {
+                op.run_with(&input, got, batch, kernel).unwrap()
+            });
         }
     }
 
