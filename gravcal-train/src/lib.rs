@@ -19,6 +19,7 @@
 //! | [`plot`] | training curves PNG |
 //! | [`run`] | one CLI run end to end |
 //! | [`requantize`] | a trained model's int8 blob written again, without training |
+//! | [`weight_average`] | exponential moving average of the weights (`--ema`) |
 //! | [`synthetic`] | seeded synthetic datasets (tests, benchmark) |
 //! | [`error`] | typed errors |
 
@@ -40,6 +41,7 @@ pub mod run;
 pub mod synthetic;
 pub mod tensor_geometry;
 pub mod train;
+pub mod weight_average;
 
 pub use error::TrainError;
 pub use export::{LoadedModel, load_model_dir};

@@ -18,7 +18,7 @@ use burn::prelude::*;
 pub const LAMBDA_DELTA: f32 = 1e-4;
 /// `λ_τ`.
 pub const LAMBDA_TAU: f32 = 0.05;
-/// `λ_img`.
+/// `λ_img`, the paper's weight of the image branch's own loss (`--lambda-img` changes it).
 pub const LAMBDA_IMG: f32 = 0.2;
 /// Prior error at which `τ* = ½`, degrees.
 pub const TAU_STAR_CENTER_DEG: f64 = 25.0;
@@ -45,8 +45,9 @@ pub struct LossTerms {
     pub img: Tensor<1>,
 }
 
-/// The loss of a forward pass against ground truth `g_gt` `[B, 3]` and `τ*` `[B, 1]`.
-pub fn loss(out: &Forward, g_gt: Tensor<2>, tau_star: Tensor<2>) -> LossTerms {
+/// The loss of a forward pass against ground truth `g_gt` `[B, 3]` and `τ*` `[B, 1]`, with
+/// `lambda_img` as `λ_img` ([`LAMBDA_IMG`] in the paper).
+pub fn loss(out: &Forward, g_gt: Tensor<2>, tau_star: Tensor<2>, lambda_img: f32) -> LossTerms {
     let main = angle(out.g_pred.clone(), g_gt.clone()).mean();
     let tau = (out.tau_learned.clone() - tau_star.clone())
         .powi_scalar(2)
@@ -58,7 +59,7 @@ pub fn loss(out: &Forward, g_gt: Tensor<2>, tau_star: Tensor<2>) -> LossTerms {
     let total = main.clone()
         + delta.clone().mul_scalar(LAMBDA_DELTA)
         + tau.clone().mul_scalar(LAMBDA_TAU)
-        + img.clone().mul_scalar(LAMBDA_IMG);
+        + img.clone().mul_scalar(lambda_img);
     LossTerms {
         total,
         main,

@@ -59,12 +59,21 @@ struct Cli {
     /// every training frame).
     #[arg(long)]
     calibration_frames: Option<usize>,
+    /// Weight of the image branch's own loss `λ_img` (the paper: 0.2). Larger values make the
+    /// fine-tuned backbone tail learn gravity from the image itself rather than mainly the
+    /// correction of the prior.
+    #[arg(long, default_value_t = gravcal_train::loss::LAMBDA_IMG)]
+    lambda_img: f32,
+    /// Keep an exponential moving average of the weights with this per-step decay (e.g.
+    /// 0.998) and validate, choose the best epoch and export with the averaged weights.
+    #[arg(long, value_name = "DECAY")]
+    ema: Option<f64>,
     /// Do not train: write the int8 blob of this trained model folder again with the current
     /// quantization, calibrated on the train split of `--dataset` (pooled features of the
     /// model's own backbone), into `--out` (may be the same folder).
     #[arg(long, value_name = "MODEL_DIR", conflicts_with_all = [
         "epochs", "batch", "lr_heads", "lr_backbone", "seed", "spatial_neck", "init",
-        "finetune_frames", "hidden", "no_standardize", "no_gate_calibration",
+        "finetune_frames", "hidden", "no_standardize", "no_gate_calibration", "lambda_img", "ema",
     ])]
     requantize: Option<PathBuf>,
 }
@@ -127,6 +136,8 @@ fn main() -> ExitCode {
             progress: true,
             tail: None,
             neck_channels: cli.spatial_neck,
+            lambda_img: cli.lambda_img,
+            ema: cli.ema,
         },
         calibration_frames,
         command_line,

@@ -38,6 +38,7 @@ pub fn run_heads(
     frames: &Frames,
     device: &Device,
     batch: usize,
+    lambda_img: f32,
 ) -> RawOutputs {
     let mut out = RawOutputs::default();
     let idx: Vec<usize> = (0..frames.len()).collect();
@@ -45,7 +46,7 @@ pub fn run_heads(
     for chunk in idx.chunks(batch.max(1)) {
         let b = frames.batch(chunk, device);
         let fw = model.forward(b.features, b.prior, Variant::Fused);
-        let l = loss(&fw, b.gt, b.tau_star);
+        let l = loss(&fw, b.gt, b.tau_star, lambda_img);
         loss_sum += l.total.into_scalar::<f32>() as f64 * chunk.len() as f64;
         main_sum += l.main.into_scalar::<f32>() as f64 * chunk.len() as f64;
         out.corr_logits.extend(rows3(fw.corr_logits));

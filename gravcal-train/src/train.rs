@@ -19,6 +19,7 @@ use crate::gate_calibration::{self, CalibrationFit, GateCalibration};
 use crate::loss::loss;
 use crate::metrics::{RawOutputs, Scores, run_heads, score};
 use crate::model::{GravCalModel, Variant, default_dims, init_weights};
+use crate::weight_average::WeightAverage;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use burn::tensor::TensorData;
@@ -63,6 +64,13 @@ pub struct TrainConfig {
     /// Fine-tuning only: add a spatial neck of this many channels after the head convolution
     /// and flatten its map instead of pooling (see `gravcal_host::backbone::finetuned_tail`).
     pub neck_channels: Option<usize>,
+    /// `λ_img`, the weight of the image branch's own loss ([`crate::loss::LAMBDA_IMG`], the
+    /// paper's 0.2, by default).
+    pub lambda_img: f32,
+    /// Decay of an exponential moving average of the weights, updated every step; with it
+    /// the validation, the best epoch and the export use the averaged weights
+    /// ([`crate::weight_average`]). `None`: the raw weights.
+    pub ema: Option<f64>,
 }
 
 impl Default for TrainConfig {
@@ -81,6 +89,8 @@ impl Default for TrainConfig {
             progress: false,
             tail: None,
             neck_channels: None,
+            lambda_img: crate::loss::LAMBDA_IMG,
+            ema: None,
         }
     }
 }
@@ -301,6 +311,18 @@ pub fn train(
             "epochs and batch must be > 0 and lr-heads finite and > 0".into(),
         ));
     }
+    if cfg.ema.is_some_and(|d| !(d > 0.0 && d < 1.0)) {
+        return Err(TrainError::Config(format!(
+            "ema decay must be in (0, 1), got {}",
+            cfg.ema.unwrap_or_default()
+        )));
+    }
+    if !(cfg.lambda_img.is_finite() && cfg.lambda_img >= 0.0) {
+        return Err(TrainError::Config(format!(
+            "lambda-img must be finite and >= 0, got {}",
+            cfg.lambda_img
+        )));
+    }
     let finetune = match (ds.meta.feature_shape.len(), &cfg.tail) {
         (1, _) if cfg.neck_channels.is_some() => {
             return Err(TrainError::Config(
@@ -437,7 +459,14 @@ pub fn train(
     let steps_per_epoch = train_set.len().div_ceil(cfg.batch);
     let total_steps = steps_per_epoch * cfg.epochs;
 
-    let initial_val_loss = run_heads(&model.valid(), &val_set, &plain, 256).loss;
+    let mut average = cfg.ema.map(|d| {
+        let tail = finetune
+            .as_ref()
+            .zip(tail_state.as_ref())
+            .map(|(base, (_, _, t))| t.valid().to_host(base));
+        WeightAverage::new(d, &model.valid().to_weights(), tail.as_ref())
+    });
+    let initial_val_loss = run_heads(&model.valid(), &val_set, &plain, 256, cfg.lambda_img).loss;
     let mut history = Vec::new();
     let mut best: Option<(f64, usize, HeadsWeights, RawOutputs, Option<BackboneTail>)> = None;
     let mut step = 0usize;
@@ -471,7 +500,7 @@ pub fn train(
                 None => b.features,
             };
             let fw = model.forward(features, b.prior, Variant::Fused);
-            let l = loss(&fw, b.gt, b.tau_star);
+            let l = loss(&fw, b.gt, b.tau_star, cfg.lambda_img);
             let total = l.total.clone().into_scalar::<f32>();
             if !total.is_finite() {
                 skipped += 1;
@@ -488,18 +517,36 @@ pub fn train(
                     let lr_b = cosine_lr(cfg.lr_backbone, step, total_steps);
                     tail_state = Some((acts, raw, optim_tail.step(lr_b, tail, tg)));
                 }
+                if let Some(avg) = average.as_mut() {
+                    let tail = finetune
+                        .as_ref()
+                        .zip(tail_state.as_ref())
+                        .map(|(base, (_, _, t))| t.valid().to_host(base));
+                    avg.update(&model.valid().to_weights(), tail.as_ref());
+                }
             }
             step += 1;
             bar.inc(1);
         }
         bar.finish_and_clear();
 
-        let valid = model.valid();
-        let w = valid.to_weights();
-        let tail_w = finetune
-            .as_ref()
-            .zip(tail_state.as_ref())
-            .map(|(base, (_, _, t))| t.valid().to_host(base));
+        // With --ema the epoch is judged (and kept) by the averaged weights.
+        let (valid, w, tail_w) = match &average {
+            Some(avg) => (
+                GravCalModel::from_weights(avg.heads(), &plain),
+                avg.heads().clone(),
+                avg.tail().cloned(),
+            ),
+            None => {
+                let valid = model.valid();
+                let w = valid.to_weights();
+                let tail_w = finetune
+                    .as_ref()
+                    .zip(tail_state.as_ref())
+                    .map(|(base, (_, _, t))| t.valid().to_host(base));
+                (valid, w, tail_w)
+            }
+        };
         if !weights_finite(&w) || tail_w.as_ref().is_some_and(|t| !tail_finite(t)) {
             return Err(TrainError::Diverged(format!(
                 "non-finite weights after epoch {}",
@@ -507,12 +554,17 @@ pub fn train(
             )));
         }
         if let Some((acts, raw, t)) = &tail_state {
-            val_set = acts.pooled(&t.valid(), &raw[1], &plain);
+            val_set = match (&average, &tail_w) {
+                (Some(_), Some(tw)) => {
+                    acts.pooled(&TailModel::from_host(tw, &plain)?, &raw[1], &plain)
+                }
+                _ => acts.pooled(&t.valid(), &raw[1], &plain),
+            };
             if let Some(s) = &standardization {
                 s.apply(&mut val_set);
             }
         }
-        let raw = run_heads(&valid, &val_set, &plain, 256);
+        let raw = run_heads(&valid, &val_set, &plain, 256, cfg.lambda_img);
         let val_scores = score(&val_set, &raw, &GateCalibration::IDENTITY);
         let st = val_scores.stats();
         let row = EpochLog {
@@ -573,7 +625,7 @@ pub fn train(
                 s.apply(&mut val_set);
             }
             let heads = GravCalModel::from_weights(&weights, &plain);
-            let raw = run_heads(&heads, &val_set, &plain, 256);
+            let raw = run_heads(&heads, &val_set, &plain, 256, cfg.lambda_img);
             let after = score(&val_set, &raw, &GateCalibration::IDENTITY).stats();
             writeln!(
                 log,
@@ -621,7 +673,7 @@ pub fn train(
         let m = GravCalModel::from_weights(&weights, &plain);
         score(
             &test_set,
-            &run_heads(&m, &test_set, &plain, 256),
+            &run_heads(&m, &test_set, &plain, 256, cfg.lambda_img),
             &calibration.chosen,
         )
     });

@@ -97,6 +97,9 @@ fn short_finetune_writes_a_tail_the_host_runs() {
                 lr_backbone: 1e-3,
                 seed: 4,
                 neck_channels: neck,
+                lambda_img: gravcal_train::loss::LAMBDA_IMG,
+                // The neck case also averages the weights (tail included, `--ema`).
+                ema: neck.map(|_| 0.9),
                 ..TrainConfig::default()
             },
             calibration_frames: usize::MAX,
@@ -156,6 +159,8 @@ fn short_finetune_writes_a_tail_the_host_runs() {
                 lr_backbone: 0.0,
                 finetune_frames: Some(16),
                 neck_channels: None,
+                lambda_img: gravcal_train::loss::LAMBDA_IMG,
+                ema: None,
                 ..args.config.clone()
             },
             ..args.clone()

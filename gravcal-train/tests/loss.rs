@@ -95,14 +95,19 @@ fn loss_matches_hand_computed_values() {
         g_corr: g_pred.clone(),
         g_pred,
     };
-    let l = loss(&out, gt, t2(&ts, 2, 1, &dev));
+    let l = loss(&out, gt.clone(), t2(&ts, 2, 1, &dev), LAMBDA_IMG);
+    // `--lambda-img 3`: only the image term's weight changes.
+    let l3 = loss(&out, gt, t2(&ts, 2, 1, &dev), 3.0);
     let s = |t: Tensor<1>| t.into_scalar::<f32>();
     let main = (PI / 2.0 + 0.0) / 2.0;
     let tau_l = ((0.2 - ts[0]).powi(2) + (0.9 - ts[1]).powi(2)) / 2.0;
     let delta = ((1.0 - ts[0]) * (0.01 + 0.04) + (1.0 - ts[1]) * 0.09) / 2.0;
     let img = ((0.5 + ts[0]) * 0.0 + (0.5 + ts[1]) * PI) / 2.0;
     let total = main + LAMBDA_DELTA * delta + LAMBDA_TAU * tau_l + LAMBDA_IMG * img;
+    let total3 = main + LAMBDA_DELTA * delta + LAMBDA_TAU * tau_l + 3.0 * img;
     for (got, want, what) in [
+        (s(l3.total), total3, "total with lambda_img 3"),
+        (s(l3.img), img, "img with lambda_img 3"),
         (s(l.main), main, "main"),
         (s(l.tau), tau_l, "tau"),
         (s(l.delta), delta, "delta"),

@@ -43,6 +43,38 @@ fn short_run_lowers_validation_loss_and_is_deterministic() {
 }
 
 #[test]
+fn weight_average_trains_deterministically_and_differs_from_the_raw_weights() {
+    let dir = tempfile::tempdir().unwrap();
+    gravcal_train::synthetic::make_dataset(dir.path(), 10, 40, 64, 1).unwrap();
+    let ds = Dataset::open(dir.path(), None).unwrap();
+    let mut c = cfg(2, 7, (16, 32, 32));
+    c.calibrate_gate = false;
+    let raw = train(&ds, &c, &mut Vec::new()).unwrap();
+    c.ema = Some(0.99);
+    let a = train(&ds, &c, &mut Vec::new()).unwrap();
+    let b = train(&ds, &c, &mut Vec::new()).unwrap();
+    assert_eq!(a.weights.weights, b.weights.weights);
+    assert_ne!(a.weights.weights, raw.weights.weights);
+    assert!(a.weights.weights.iter().flatten().all(|w| w.is_finite()));
+    let last = a.history.last().unwrap();
+    assert!(
+        last.val_loss < a.initial_val_loss,
+        "averaged weights: val loss {} -> {}",
+        a.initial_val_loss,
+        last.val_loss
+    );
+    for bad in [0.0, 1.0, -0.5, f64::NAN] {
+        c.ema = Some(bad);
+        let e = train(&ds, &c, &mut Vec::new()).unwrap_err().to_string();
+        assert!(e.contains("ema decay"), "{e}");
+    }
+    c.ema = None;
+    c.lambda_img = -1.0;
+    let e = train(&ds, &c, &mut Vec::new()).unwrap_err().to_string();
+    assert!(e.contains("lambda-img"), "{e}");
+}
+
+#[test]
 fn int8_tracks_f32_on_a_trained_model() {
     let dir = tempfile::tempdir().unwrap();
     gravcal_train::synthetic::make_dataset(dir.path(), 10, 150, 512, 2).unwrap();

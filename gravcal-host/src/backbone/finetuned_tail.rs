@@ -111,7 +111,8 @@ impl BackboneTail {
         v
     }
 
-    fn convs_mut(&mut self) -> Vec<&mut Conv> {
+    /// Every convolution, in order, mutable.
+    pub fn convs_mut(&mut self) -> Vec<&mut Conv> {
         let mut v = Vec::new();
         for b in &mut self.blocks {
             v.extend(b.expand.as_mut());
