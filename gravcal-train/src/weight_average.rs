@@ -4,7 +4,9 @@
 //! With `--ema` the per-epoch validation, the best-epoch choice and the exported model use the
 //! averaged weights; training itself goes on from the raw ones. The decay is warmed up as
 //! `min(decay, (1 + t) / (10 + t))` after `t` updates, so that the first epoch's average is not
-//! dominated by the initial weights.
+//! dominated by the initial weights. The warm-up stays below a cap `d` for the first
+//! `(10d − 1) / (1 − d)` updates (4 490 for 0.998): until then the average weighs update `s` by
+//! about `((s + 10) / (t + 10))^9`, an average over roughly the last tenth of the updates.
 
 use gravcal_host::backbone::finetuned_tail::BackboneTail;
 use gravcal_host::heads_blob::HeadsWeights;
