@@ -300,6 +300,16 @@ fn weights_finite(w: &HeadsWeights) -> bool {
         .all(|v| v.iter().all(|x| x.is_finite()))
 }
 
+/// The trained tail's current weights in the host's layout (fine-tuning only): `base` is the
+/// tail training started from, `state` the activations, raw frames and trainable tail.
+fn host_tail(
+    base: Option<&BackboneTail>,
+    state: &Option<(Activations, [Frames; 3], TailModel)>,
+) -> Option<BackboneTail> {
+    base.zip(state.as_ref())
+        .map(|(base, (_, _, t))| t.valid().to_host(base))
+}
+
 /// Trains on an opened dataset. `log` receives the per-epoch lines and the final tables.
 pub fn train(
     ds: &Dataset,
@@ -460,10 +470,7 @@ pub fn train(
     let total_steps = steps_per_epoch * cfg.epochs;
 
     let mut average = cfg.ema.map(|d| {
-        let tail = finetune
-            .as_ref()
-            .zip(tail_state.as_ref())
-            .map(|(base, (_, _, t))| t.valid().to_host(base));
+        let tail = host_tail(finetune.as_ref(), &tail_state);
         WeightAverage::new(d, &model.valid().to_weights(), tail.as_ref())
     });
     let initial_val_loss = run_heads(&model.valid(), &val_set, &plain, 256, cfg.lambda_img).loss;
@@ -518,10 +525,7 @@ pub fn train(
                     tail_state = Some((acts, raw, optim_tail.step(lr_b, tail, tg)));
                 }
                 if let Some(avg) = average.as_mut() {
-                    let tail = finetune
-                        .as_ref()
-                        .zip(tail_state.as_ref())
-                        .map(|(base, (_, _, t))| t.valid().to_host(base));
+                    let tail = host_tail(finetune.as_ref(), &tail_state);
                     avg.update(&model.valid().to_weights(), tail.as_ref());
                 }
             }
@@ -540,10 +544,7 @@ pub fn train(
             None => {
                 let valid = model.valid();
                 let w = valid.to_weights();
-                let tail_w = finetune
-                    .as_ref()
-                    .zip(tail_state.as_ref())
-                    .map(|(base, (_, _, t))| t.valid().to_host(base));
+                let tail_w = host_tail(finetune.as_ref(), &tail_state);
                 (valid, w, tail_w)
             }
         };

@@ -20,6 +20,16 @@ fn cfg(epochs: usize, seed: u64, hidden: (usize, usize, usize)) -> TrainConfig {
     }
 }
 
+fn assert_val_loss_lowered(out: &gravcal_train::train::TrainOutcome, what: &str) {
+    let last = out.history.last().unwrap();
+    assert!(
+        last.val_loss < out.initial_val_loss,
+        "{what}: val loss {} -> {}",
+        out.initial_val_loss,
+        last.val_loss
+    );
+}
+
 #[test]
 fn short_run_lowers_validation_loss_and_is_deterministic() {
     let dir = tempfile::tempdir().unwrap();
@@ -28,13 +38,7 @@ fn short_run_lowers_validation_loss_and_is_deterministic() {
     let c = cfg(2, 7, (16, 32, 32));
     let mut log = Vec::new();
     let a = train(&ds, &c, &mut log).unwrap();
-    let last = a.history.last().unwrap();
-    assert!(
-        last.val_loss < a.initial_val_loss,
-        "val loss {} -> {}",
-        a.initial_val_loss,
-        last.val_loss
-    );
+    assert_val_loss_lowered(&a, "raw weights");
     let b = train(&ds, &c, &mut Vec::new()).unwrap();
     assert_eq!(a.weights.weights, b.weights.weights);
     assert_eq!(a.weights.bias, b.weights.bias);
@@ -56,13 +60,7 @@ fn weight_average_trains_deterministically_and_differs_from_the_raw_weights() {
     assert_eq!(a.weights.weights, b.weights.weights);
     assert_ne!(a.weights.weights, raw.weights.weights);
     assert!(a.weights.weights.iter().flatten().all(|w| w.is_finite()));
-    let last = a.history.last().unwrap();
-    assert!(
-        last.val_loss < a.initial_val_loss,
-        "averaged weights: val loss {} -> {}",
-        a.initial_val_loss,
-        last.val_loss
-    );
+    assert_val_loss_lowered(&a, "averaged weights");
     for bad in [0.0, 1.0, -0.5, f64::NAN] {
         c.ema = Some(bad);
         let e = train(&ds, &c, &mut Vec::new()).unwrap_err().to_string();
