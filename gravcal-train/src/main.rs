@@ -68,12 +68,17 @@ struct Cli {
     /// 0.998) and validate, choose the best epoch and export with the averaged weights.
     #[arg(long, value_name = "DECAY")]
     ema: Option<f64>,
+    /// Train only the first N epochs of the `--epochs` cosine schedule (the best epoch is
+    /// chosen among them): a run that overfits after a few epochs, at the same learning rates.
+    #[arg(long, value_name = "N")]
+    stop_after: Option<usize>,
     /// Do not train: write the int8 blob of this trained model folder again with the current
     /// quantization, calibrated on the train split of `--dataset` (pooled features of the
     /// model's own backbone), into `--out` (may be the same folder).
     #[arg(long, value_name = "MODEL_DIR", conflicts_with_all = [
         "epochs", "batch", "lr_heads", "lr_backbone", "seed", "spatial_neck", "init",
         "finetune_frames", "hidden", "no_standardize", "no_gate_calibration", "lambda_img", "ema",
+        "stop_after",
     ])]
     requantize: Option<PathBuf>,
 }
@@ -138,6 +143,7 @@ fn main() -> ExitCode {
             neck_channels: cli.spatial_neck,
             lambda_img: cli.lambda_img,
             ema: cli.ema,
+            stop_after: cli.stop_after,
         },
         calibration_frames,
         command_line,

@@ -71,6 +71,9 @@ pub struct TrainConfig {
     /// the validation, the best epoch and the export use the averaged weights
     /// ([`crate::weight_average`]). `None`: the raw weights.
     pub ema: Option<f64>,
+    /// Train only the first N epochs of the `epochs`-epoch schedule (the learning rate follows
+    /// the full cosine schedule); the best epoch is chosen among those trained. `None`: all.
+    pub stop_after: Option<usize>,
 }
 
 impl Default for TrainConfig {
@@ -91,6 +94,7 @@ impl Default for TrainConfig {
             neck_channels: None,
             lambda_img: crate::loss::LAMBDA_IMG,
             ema: None,
+            stop_after: None,
         }
     }
 }
@@ -321,6 +325,13 @@ pub fn train(
             "epochs and batch must be > 0 and lr-heads finite and > 0".into(),
         ));
     }
+    if cfg.stop_after.is_some_and(|n| n == 0 || n > cfg.epochs) {
+        return Err(TrainError::Config(format!(
+            "stop-after must be in 1..={} (the schedule's epochs), got {}",
+            cfg.epochs,
+            cfg.stop_after.unwrap_or_default()
+        )));
+    }
     if cfg.ema.is_some_and(|d| !(d > 0.0 && d < 1.0)) {
         return Err(TrainError::Config(format!(
             "ema decay must be in (0, 1), got {}",
@@ -477,7 +488,7 @@ pub fn train(
     let mut history = Vec::new();
     let mut best: Option<(f64, usize, HeadsWeights, RawOutputs, Option<BackboneTail>)> = None;
     let mut step = 0usize;
-    for epoch in 0..cfg.epochs {
+    for epoch in 0..cfg.stop_after.unwrap_or(cfg.epochs) {
         let t0 = Instant::now();
         let bar = if cfg.progress {
             indicatif::ProgressBar::new(steps_per_epoch as u64)

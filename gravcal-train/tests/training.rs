@@ -73,6 +73,35 @@ fn weight_average_trains_deterministically_and_differs_from_the_raw_weights() {
 }
 
 #[test]
+fn stop_after_trains_the_first_epochs_of_the_full_schedule() {
+    let dir = tempfile::tempdir().unwrap();
+    gravcal_train::synthetic::make_dataset(dir.path(), 10, 40, 64, 1).unwrap();
+    let ds = Dataset::open(dir.path(), None).unwrap();
+    let mut c = cfg(4, 7, (16, 32, 32));
+    c.calibrate_gate = false;
+    let full = train(&ds, &c, &mut Vec::new()).unwrap();
+    c.stop_after = Some(2);
+    let stopped = train(&ds, &c, &mut Vec::new()).unwrap();
+    assert_eq!(stopped.history.len(), 2);
+    // The same learning rates and losses as the first two epochs of the 4-epoch run (not a
+    // 2-epoch schedule, whose second epoch would start at a lower rate).
+    for (a, b) in stopped.history.iter().zip(&full.history) {
+        assert_eq!(
+            (a.lr, a.train_loss, a.val_loss),
+            (b.lr, b.train_loss, b.val_loss)
+        );
+    }
+    let two = train(&ds, &cfg(2, 7, (16, 32, 32)), &mut Vec::new()).unwrap();
+    assert_ne!(two.history[1].lr, stopped.history[1].lr);
+    assert!(stopped.best_epoch <= 2);
+    for bad in [0, 5] {
+        c.stop_after = Some(bad);
+        let e = train(&ds, &c, &mut Vec::new()).unwrap_err().to_string();
+        assert!(e.contains("stop-after"), "{e}");
+    }
+}
+
+#[test]
 fn int8_tracks_f32_on_a_trained_model() {
     let dir = tempfile::tempdir().unwrap();
     gravcal_train::synthetic::make_dataset(dir.path(), 10, 150, 512, 2).unwrap();
