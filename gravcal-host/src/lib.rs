@@ -49,6 +49,7 @@ pub mod panorama;
 pub mod predict;
 pub mod prior;
 pub mod prior_eval;
+pub mod procedural_scene;
 pub mod recording;
 pub mod recording_sim;
 pub mod render;

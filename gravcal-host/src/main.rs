@@ -26,6 +26,8 @@ enum Command {
     SimulateImu(cli::simulate::SimulateImuArgs),
     /// Simulate recordings with images from real panoramas (Stray Scanner or EuRoC layout).
     Simulate(cli::simulate::SimulateArgs),
+    /// Furnished rooms as HDR panoramas: procedural indoor scenes for training.
+    ProceduralScenes(cli::procedural_scenes::ProceduralScenesArgs),
     /// Corrected gravity and confidence for an image and its IMU prior.
     Predict(cli::predict::PredictArgs),
     /// Table 1, tilt bins and gate diagnostics of a model on a dataset split.
@@ -58,6 +60,7 @@ fn main() -> std::process::ExitCode {
         Command::TunePrior(a) => cli::prior::tune(&a),
         Command::SimulateImu(a) => cli::simulate::run(&a),
         Command::Simulate(a) => cli::simulate::run_simulate(&a),
+        Command::ProceduralScenes(a) => cli::procedural_scenes::run(&a),
         Command::Dataset(c) => cli::dataset::run(&c),
         Command::Model(c) => cli::model::run(&c),
         Command::Predict(a) => cli::predict::run(&a),

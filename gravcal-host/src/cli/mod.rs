@@ -7,4 +7,5 @@ pub mod eval_views;
 pub mod model;
 pub mod predict;
 pub mod prior;
+pub mod procedural_scenes;
 pub mod simulate;
