@@ -27,7 +27,7 @@ use gravcal_nostd::sim::SimRng;
 use rayon::prelude::*;
 
 use crate::atomic::write_atomic;
-use crate::panorama::{Panorama, srgb_to_linear};
+use crate::panorama::{Panorama, linear_to_srgb, srgb_to_linear};
 
 /// Why procedural scenes could not be written.
 #[derive(Debug, thiserror::Error)]
@@ -103,10 +103,9 @@ fn value_noise(x: f64, y: f64, seed: u64) -> f32 {
 
 /// Three octaves of value noise, in [0, 1).
 fn fbm(x: f64, y: f64, seed: u64) -> f32 {
-    (value_noise(x, y, seed) * 0.57
+    value_noise(x, y, seed) * 0.57
         + value_noise(2.03 * x, 2.03 * y, seed ^ 1) * 0.29
-        + value_noise(4.1 * x, 4.1 * y, seed ^ 2) * 0.14)
-        / 1.0
+        + value_noise(4.1 * x, 4.1 * y, seed ^ 2) * 0.14
 }
 
 /// A surface texture in surface coordinates (metres): `u` along the surface, `v` across it
@@ -428,7 +427,8 @@ fn pick_colour(rng: &mut SimRng, kind: u32) -> Rgb {
         2 => {
             let r = rng.uniform();
             if r < 0.3 {
-                pick_colour(rng, 1).map(srgb_to_linear_inv)
+                // wood, back in sRGB to be converted once below
+                pick_colour(rng, 1).map(linear_to_srgb)
             } else if r < 0.55 {
                 let g = rng.range(0.05, 0.95) as f32;
                 [g, g, g]
@@ -452,11 +452,6 @@ fn pick_colour(rng: &mut SimRng, kind: u32) -> Rgb {
     rgb_linear(srgb)
 }
 
-/// Back from linear to sRGB (to reuse a picked linear colour as an sRGB pick).
-fn srgb_to_linear_inv(c: f32) -> f32 {
-    crate::panorama::linear_to_srgb(c)
-}
-
 fn hsv(h: f32, s: f32, v: f32) -> Rgb {
     let h6 = (h.rem_euclid(1.0)) * 6.0;
     let c = v * s;
@@ -471,6 +466,15 @@ fn hsv(h: f32, s: f32, v: f32) -> Rgb {
     };
     let m = v - c;
     [r + m, g + m, b + m]
+}
+
+/// Tiles with a size and a grout width drawn from these ranges (metres), in that order.
+fn tiles(rng: &mut SimRng, size: (f64, f64), grout: (f64, f64)) -> Pattern {
+    let size = rng.range(size.0, size.1);
+    Pattern::Tiles {
+        size,
+        grout: rng.range(grout.0, grout.1),
+    }
 }
 
 fn material(rng: &mut SimRng, surface: Surface) -> Material {
@@ -491,11 +495,7 @@ fn material(rng: &mut SimRng, surface: Surface) -> Material {
             } else if r < 0.65 {
                 let base = pick_colour(rng, 3);
                 let grout = scale(pick_colour(rng, 3), 0.6);
-                let pattern = Pattern::Tiles {
-                    size: rng.range(0.2, 0.8),
-                    grout: rng.range(0.004, 0.012),
-                };
-                (base, grout, pattern, 0.08)
+                (base, grout, tiles(rng, (0.2, 0.8), (0.004, 0.012)), 0.08)
             } else if r < 0.85 {
                 let base = pick_colour(rng, 3);
                 (base, base, Pattern::Plain, 0.3)
@@ -549,11 +549,7 @@ fn material(rng: &mut SimRng, surface: Surface) -> Material {
                 (brick, mortar, pattern, 0.15)
             } else if r < 0.9 {
                 let grout = scale(base, 0.6);
-                let pattern = Pattern::Tiles {
-                    size: rng.range(0.1, 0.4),
-                    grout: rng.range(0.003, 0.008),
-                };
-                (base, grout, pattern, 0.04)
+                (base, grout, tiles(rng, (0.1, 0.4), (0.003, 0.008)), 0.04)
             } else {
                 let wood = pick_colour(rng, 1);
                 let pattern = Pattern::Planks {
@@ -995,7 +991,7 @@ impl Room {
         }
         // Daylight through each window, from a point a little inside the room.
         let sky = self.outside.horizon;
-        let mut ambient = scale(sky, 0.0);
+        let mut ambient = [0.0f32; 3];
         for d in &self.decals {
             if let DecalKind::Window { .. } = d.kind {
                 let uc = 0.5 * (d.u0 + d.u1);
@@ -1291,7 +1287,7 @@ pub fn preview(pano: &Panorama) -> image::RgbImage {
     for (px, c) in img.pixels_mut().zip(&pano.rgb) {
         px.0 = c.map(|v| {
             let x = v * exposure;
-            let toned = crate::panorama::linear_to_srgb((x * (1.0 + x / 16.0)) / (1.0 + x));
+            let toned = linear_to_srgb((x * (1.0 + x / 16.0)) / (1.0 + x));
             (toned.clamp(0.0, 1.0) * 255.0).round() as u8
         });
     }
