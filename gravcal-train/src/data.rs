@@ -28,6 +28,11 @@ pub struct Frames {
     pub session: Vec<String>,
 }
 
+/// The scene of a session: its panorama as the dataset builder groups splits.
+fn scene_key(session: &str) -> String {
+    gravcal_host::panorama::scene_of(&gravcal_host::recording_sim::scene_of(session))
+}
+
 /// Unit vector of a dataset triple, or `None` when it has no direction.
 fn unit(v: [f64; 3]) -> Option<[f64; 3]> {
     let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
@@ -134,16 +139,31 @@ impl Frames {
     /// splits (`gravcal_host::panorama::scene_of`; mirrored sessions count as their scene),
     /// with `(mirrored)` appended where mirrored sessions of the scene are among the frames.
     pub fn scenes(&self) -> Vec<String> {
-        use gravcal_host::panorama::{MIRROR_SUFFIX, scene_of};
+        use gravcal_host::panorama::MIRROR_SUFFIX;
         let mut scenes = std::collections::BTreeMap::<String, bool>::new();
         for s in &self.session {
             let rec = gravcal_host::recording_sim::scene_of(s);
-            *scenes.entry(scene_of(&rec)).or_default() |= rec.ends_with(MIRROR_SUFFIX);
+            *scenes.entry(scene_key(s)).or_default() |= rec.ends_with(MIRROR_SUFFIX);
         }
         scenes
             .into_iter()
             .map(|(s, m)| if m { format!("{s} (mirrored)") } else { s })
             .collect()
+    }
+
+    /// Each frame's scene as an index (in order of first appearance), and the number of
+    /// scenes; scenes as [`Frames::scenes`] groups them (a mirrored session is its scene).
+    pub fn scene_ids(&self) -> (Vec<usize>, usize) {
+        let mut ids = std::collections::HashMap::<String, usize>::new();
+        let per_frame = self
+            .session
+            .iter()
+            .map(|s| {
+                let n = ids.len();
+                *ids.entry(scene_key(s)).or_insert(n)
+            })
+            .collect();
+        (per_frame, ids.len())
     }
 
     /// The frames `idx` as tensors on `device`.

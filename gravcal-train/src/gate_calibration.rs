@@ -9,6 +9,16 @@
 //! any prior-error bin below [`GOOD_PRIOR_DEG`]**; `s_δ = 0, b_τ = −30` (the prior itself) is
 //! always in the grid, so a feasible setting always exists. All three fold exactly into the last
 //! correction layer (rows scaled, bias shifted), so the exported blob needs nothing new.
+//!
+//! "Not worse" is judged with a margin for the scenes that were not seen: a bin's mean
+//! difference `D = mean(fused − prior)` must satisfy `D + z·SE ≤ slack`, where `SE` is the
+//! standard error of `D` clustered by scene (frames of one panorama are not independent; a new
+//! scene is a new draw of the scene effect) and `z` = [`MARGIN_Z`] (one-sided 95 %). A setting
+//! that beats the prior on the validation scenes by less than their scene-to-scene spread is
+//! refused. (Without the margin, a model whose fit came out 0.02° under the prior in the 0-10°
+//! bin on validation was 0.7° over it on the test scenes.) The prior itself has `D = SE = 0`
+//! and stays feasible. With fewer than two scenes in a bin there is no spread to measure and the
+//! margin is 0.
 
 use crate::data::Frames;
 use crate::metrics::{RawOutputs, score};
@@ -19,6 +29,8 @@ use gravcal_nostd::blob::LayerId;
 pub const GOOD_PRIOR_DEG: f64 = 20.0;
 /// Slack of that constraint, degrees (float noise of an exact fallback).
 pub const SLACK_DEG: f64 = 1e-3;
+/// One-sided normal quantile of the scene-clustered margin (95 %).
+pub const MARGIN_Z: f64 = 1.645;
 
 /// The three scalars; [`GateCalibration::IDENTITY`] changes nothing.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -74,6 +86,21 @@ impl GateCalibration {
     }
 }
 
+/// The good-prior constraint in one prior-error bin, for the chosen setting.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct BinMargin {
+    /// Bin label, degrees of prior error.
+    pub bin: String,
+    /// Frames in the bin.
+    pub n: usize,
+    /// Scenes with frames in the bin.
+    pub scenes: usize,
+    /// Mean of `fused − prior`, degrees.
+    pub mean_diff_deg: f64,
+    /// `mean_diff_deg + z·SE` (scene-clustered), degrees; feasible when `≤ SLACK_DEG`.
+    pub upper_deg: f64,
+}
+
 /// The result of a calibration search.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct CalibrationFit {
@@ -85,23 +112,91 @@ pub struct CalibrationFit {
     pub after_mean_deg: f64,
     /// Whether the uncalibrated model met the good-prior constraint.
     pub identity_feasible: bool,
+    /// The good-prior bins of the chosen setting (empty when no search ran).
+    pub good_prior_bins: Vec<BinMargin>,
+    /// The rule checked leave-one-scene-out on the validation scenes (`None` when no search
+    /// ran or there are fewer than 3 scenes).
+    pub out_of_scene: Option<OutOfScene>,
 }
 
-/// Whether `cal` is never worse than the prior in the good-prior bins, and its mean error.
-fn evaluate(frames: &Frames, raw: &RawOutputs, cal: &GateCalibration) -> (bool, f64) {
+/// Scene-clustered upper bound of the mean of `diff` over the frames `in_bin`: `(D, D + z·SE)`
+/// with `SE² = G/(G−1) · Σ_s (Σ_{i∈s} d_i − n_s D)² / N²` over the `G` scenes present.
+pub fn clustered_upper(
+    diff: &[f64],
+    in_bin: &[bool],
+    scene: &[usize],
+    n_scenes: usize,
+    z: f64,
+) -> (f64, f64, usize, usize) {
+    let mut sum = vec![0.0f64; n_scenes];
+    let mut cnt = vec![0usize; n_scenes];
+    for i in (0..diff.len()).filter(|&i| in_bin[i]) {
+        sum[scene[i]] += diff[i];
+        cnt[scene[i]] += 1;
+    }
+    let n: usize = cnt.iter().sum();
+    if n == 0 {
+        return (0.0, 0.0, 0, 0);
+    }
+    let d = sum.iter().sum::<f64>() / n as f64;
+    let g = cnt.iter().filter(|&&c| c > 0).count();
+    let se = if g >= 2 {
+        let ss: f64 = sum
+            .iter()
+            .zip(&cnt)
+            .filter(|(_, c)| **c > 0)
+            .map(|(s, &c)| (s - c as f64 * d).powi(2))
+            .sum();
+        (g as f64 / (g as f64 - 1.0) * ss).sqrt() / n as f64
+    } else {
+        0.0
+    };
+    (d, d + z * se, n, g)
+}
+
+/// The good-prior bins of `cal`, and its mean fused error.
+fn evaluate(
+    frames: &Frames,
+    raw: &RawOutputs,
+    cal: &GateCalibration,
+    scenes: &(Vec<usize>, usize),
+    z: f64,
+) -> (Vec<BinMargin>, f64) {
     let s = score(frames, raw, cal);
-    let feasible = s
-        .bins()
+    let diff: Vec<f64> = s.fused.iter().zip(&s.prior).map(|(f, p)| f - p).collect();
+    let bins = crate::metrics::PRIOR_ERR_BINS
         .iter()
-        .zip(crate::metrics::PRIOR_ERR_BINS)
-        .filter(|(r, (_, hi))| *hi <= GOOD_PRIOR_DEG && r.n > 0)
-        .all(|(r, _)| r.fused <= r.prior + SLACK_DEG);
-    (feasible, crate::metrics::mean(&s.fused))
+        .filter(|(_, hi)| *hi <= GOOD_PRIOR_DEG)
+        .filter_map(|&(lo, hi)| {
+            let in_bin: Vec<bool> = s.prior.iter().map(|&p| p >= lo && p < hi).collect();
+            let (d, upper, n, g) = clustered_upper(&diff, &in_bin, &scenes.0, scenes.1, z);
+            (n > 0).then(|| BinMargin {
+                bin: format!("{lo:.0}-{hi:.0}"),
+                n,
+                scenes: g,
+                mean_diff_deg: d,
+                upper_deg: upper,
+            })
+        })
+        .collect();
+    (bins, crate::metrics::mean(&s.fused))
+}
+
+fn feasible(bins: &[BinMargin]) -> bool {
+    bins.iter().all(|b| b.upper_deg <= SLACK_DEG)
 }
 
 /// Grid search on validation frames (see the module docs).
 pub fn fit(frames: &Frames, raw: &RawOutputs) -> CalibrationFit {
-    let (identity_feasible, before) = evaluate(frames, raw, &GateCalibration::IDENTITY);
+    fit_with_margin(frames, raw, MARGIN_Z)
+}
+
+/// [`fit`] with the margin's normal quantile `z` (0: no margin, the mean alone).
+pub fn fit_with_margin(frames: &Frames, raw: &RawOutputs, z: f64) -> CalibrationFit {
+    let scenes = frames.scene_ids();
+    let identity = evaluate(frames, raw, &GateCalibration::IDENTITY, &scenes, z);
+    let identity_feasible = feasible(&identity.0);
+    let before = identity.1;
     let mut best = (
         if identity_feasible {
             before
@@ -109,6 +204,7 @@ pub fn fit(frames: &Frames, raw: &RawOutputs) -> CalibrationFit {
             f64::INFINITY
         },
         GateCalibration::IDENTITY,
+        identity.0,
     );
     let mut biases: Vec<f32> = (-16..=8).map(|b| b as f32 * 0.5).collect();
     biases.push(-30.0);
@@ -120,9 +216,9 @@ pub fn fit(frames: &Frames, raw: &RawOutputs) -> CalibrationFit {
                     tau_scale,
                     tau_bias,
                 };
-                let (ok, m) = evaluate(frames, raw, &cal);
-                if ok && m < best.0 {
-                    best = (m, cal);
+                let (bins, m) = evaluate(frames, raw, &cal, &scenes, z);
+                if feasible(&bins) && m < best.0 {
+                    best = (m, cal, bins);
                 }
             }
         }
@@ -132,5 +228,203 @@ pub fn fit(frames: &Frames, raw: &RawOutputs) -> CalibrationFit {
         before_mean_deg: before,
         after_mean_deg: best.0,
         identity_feasible,
+        good_prior_bins: best.2,
+        out_of_scene: None,
+    }
+}
+
+/// One prior-error bin of [`OutOfScene`].
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct OutOfSceneBin {
+    /// Bin label, degrees of prior error.
+    pub bin: String,
+    /// Frames.
+    pub n: usize,
+    /// Mean prior error, degrees.
+    pub prior: f64,
+    /// Mean fused error, degrees.
+    pub fused: f64,
+}
+
+/// How the calibration rule does on scenes it was not fitted on: for every validation scene,
+/// the setting [`fit`] chooses on the other scenes, scored on that scene; all scenes pooled.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct OutOfScene {
+    /// Scenes (folds).
+    pub scenes: usize,
+    /// Mean fused error over all frames, degrees.
+    pub fused_mean_deg: f64,
+    /// Mean prior error, degrees.
+    pub prior_mean_deg: f64,
+    /// Folds whose fit switched the δ correction on (`s_δ > 0`).
+    pub folds_with_delta: usize,
+    /// Per prior-error bin.
+    pub bins: Vec<OutOfSceneBin>,
+}
+
+/// The frames `idx` (labels and sessions only) and their raw outputs.
+fn select(frames: &Frames, raw: &RawOutputs, idx: &[usize]) -> (Frames, RawOutputs) {
+    let pick3 = |v: &[f32]| -> Vec<f32> {
+        idx.iter()
+            .flat_map(|&i| v[3 * i..3 * i + 3].iter().copied())
+            .collect()
+    };
+    let f = Frames {
+        c: 0,
+        features: Vec::new(),
+        prior: pick3(&frames.prior),
+        gt: pick3(&frames.gt),
+        tau_star: idx.iter().map(|&i| frames.tau_star[i]).collect(),
+        prior_err_deg: idx.iter().map(|&i| frames.prior_err_deg[i]).collect(),
+        nongravity: idx.iter().map(|&i| frames.nongravity[i]).collect(),
+        session: idx.iter().map(|&i| frames.session[i].clone()).collect(),
+    };
+    let r = RawOutputs {
+        corr_logits: idx.iter().map(|&i| raw.corr_logits[i]).collect(),
+        img_raw: idx.iter().map(|&i| raw.img_raw[i]).collect(),
+        ..Default::default()
+    };
+    (f, r)
+}
+
+/// Leave-one-scene-out check of [`fit`] (see [`OutOfScene`]); `None` with fewer than 3 scenes.
+pub fn out_of_scene(frames: &Frames, raw: &RawOutputs) -> Option<OutOfScene> {
+    let (scene, n_scenes) = frames.scene_ids();
+    if n_scenes < 3 {
+        return None;
+    }
+    let mut pooled = crate::metrics::Scores::default();
+    let mut folds_with_delta = 0;
+    for held in 0..n_scenes {
+        let (rest, out): (Vec<usize>, Vec<usize>) =
+            (0..frames.len()).partition(|&i| scene[i] != held);
+        let (fr, rr) = select(frames, raw, &rest);
+        let cal = fit(&fr, &rr).chosen;
+        folds_with_delta += usize::from(cal.delta_scale > 0.0);
+        let (fo, ro) = select(frames, raw, &out);
+        let s = score(&fo, &ro, &cal);
+        pooled.fused.extend(s.fused);
+        pooled.imu_only.extend(s.imu_only);
+        pooled.image_only.extend(s.image_only);
+        pooled.prior.extend(s.prior);
+        pooled.tau.extend(s.tau);
+        pooled.failed += s.failed;
+    }
+    Some(OutOfScene {
+        scenes: n_scenes,
+        fused_mean_deg: crate::metrics::mean(&pooled.fused),
+        prior_mean_deg: crate::metrics::mean(&pooled.prior),
+        folds_with_delta,
+        bins: pooled
+            .bins()
+            .into_iter()
+            .map(|b| OutOfSceneBin {
+                bin: b.bin,
+                n: b.n,
+                prior: b.prior,
+                fused: b.fused,
+            })
+            .collect(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn clustered_margin_is_zero_for_an_exact_fallback_and_grows_with_scene_spread() {
+        let scene = [0, 0, 1, 1, 2, 2];
+        let all = [true; 6];
+        let (d, u, n, g) = clustered_upper(&[0.0; 6], &all, &scene, 3, MARGIN_Z);
+        assert_eq!((d, u, n, g), (0.0, 0.0, 6, 3));
+        // Mean -0.1 everywhere: no spread, the bound is the mean.
+        let (d, u, _, _) = clustered_upper(&[-0.1; 6], &all, &scene, 3, MARGIN_Z);
+        assert!((d + 0.1).abs() < 1e-12 && (u - d).abs() < 1e-12);
+        // Same mean, but one scene much worse than the others: refused.
+        let diff = [-1.0, -1.0, -1.0, -1.0, 1.7, 1.7];
+        let (d, u, _, _) = clustered_upper(&diff, &all, &scene, 3, MARGIN_Z);
+        assert!((d + 0.1).abs() < 1e-12, "{d}");
+        // SE² = 3/2 · ((-2+0.2)² + (-2+0.2)² + (3.4+0.2)²) / 36 = 0.81.
+        assert!((u - (d + MARGIN_Z * 0.9)).abs() < 1e-9, "{u}");
+        assert!(u > SLACK_DEG);
+    }
+
+    #[test]
+    fn clustered_margin_uses_only_the_bin_and_needs_two_scenes() {
+        let scene = [0, 0, 1, 1];
+        let diff = [-0.5, -0.5, 9.0, 9.0];
+        let in_bin = [true, true, false, false];
+        let (d, u, n, g) = clustered_upper(&diff, &in_bin, &scene, 2, MARGIN_Z);
+        assert_eq!((n, g), (2, 1));
+        assert_eq!((d, u), (-0.5, -0.5));
+        assert_eq!(
+            clustered_upper(&diff, &[false; 4], &scene, 2, MARGIN_Z),
+            (0.0, 0.0, 0, 0)
+        );
+    }
+
+    /// Five scenes of good priors (5-8° off); the image is exact in four and 20° off in the
+    /// fifth, beyond the prior. Opening the gate wins on average and loses badly in one scene.
+    fn one_bad_scene() -> (Frames, RawOutputs) {
+        let mut f = Frames::default();
+        let mut r = RawOutputs::default();
+        for scene in 0..5 {
+            for k in 0..40 {
+                let a = (5.0f64 + (k % 4) as f64).to_radians();
+                let prior = [a.sin() as f32, 0.0, -(a.cos() as f32)];
+                f.prior.extend(prior);
+                f.gt.extend([0.0, 0.0, -1.0]);
+                f.prior_err_deg.push(a.to_degrees());
+                f.tau_star.push(0.0);
+                f.nongravity.push(0.0);
+                f.session.push(format!("scene{scene}-s{k}"));
+                r.corr_logits.push([0.0, 0.0, 0.0]);
+                let bad = 20f32.to_radians();
+                r.img_raw.push(if scene == 4 {
+                    [bad.sin(), 0.0, -bad.cos()]
+                } else {
+                    [0.0, 0.0, -1.0]
+                });
+            }
+        }
+        (f, r)
+    }
+
+    #[test]
+    fn the_margin_refuses_a_gate_that_only_wins_on_average() {
+        let (f, r) = one_bad_scene();
+        assert_eq!(f.scene_ids().1, 5);
+        let loose = fit_with_margin(&f, &r, 0.0);
+        let safe = fit(&f, &r);
+        // Without a margin some gate opening passes (mean over scenes below the prior)...
+        assert!(loose.chosen.tau_bias > -30.0, "{:?}", loose.chosen);
+        assert!(loose.good_prior_bins[0].mean_diff_deg < 0.0);
+        // ...with it, the scene-to-scene spread rules every opening out: the prior itself.
+        assert!(
+            safe.after_mean_deg > loose.after_mean_deg,
+            "{safe:?} vs {loose:?}"
+        );
+        let b = &safe.good_prior_bins[0];
+        assert!(b.upper_deg <= SLACK_DEG, "{b:?}");
+        assert_eq!((b.n, b.scenes), (200, 5));
+        let prior_mean = crate::metrics::mean(&f.prior_err_deg);
+        assert!((safe.after_mean_deg - prior_mean).abs() < 0.01, "{safe:?}");
+    }
+
+    #[test]
+    fn out_of_scene_check_scores_every_frame_once_on_a_fit_without_its_scene() {
+        let (f, r) = one_bad_scene();
+        let o = out_of_scene(&f, &r).unwrap();
+        assert_eq!(o.scenes, 5);
+        assert_eq!(o.bins.iter().map(|b| b.n).sum::<usize>(), f.len());
+        assert!((o.prior_mean_deg - crate::metrics::mean(&f.prior_err_deg)).abs() < 1e-9);
+        // Holding out the bad scene leaves four consistent ones: that fold opens the gate, and
+        // the held-out bad scene then pays for it, so pooled it is worse than the prior.
+        assert!(o.fused_mean_deg > o.prior_mean_deg, "{o:?}");
+        // Fewer than three scenes: no check.
+        let two: Vec<usize> = (0..80).collect();
+        let (f2, r2) = select(&f, &r, &two);
+        assert!(out_of_scene(&f2, &r2).is_none());
     }
 }

@@ -652,7 +652,10 @@ pub fn train(
 
     let val_uncalibrated = score(&val_set, &raw, &GateCalibration::IDENTITY);
     let calibration = if cfg.calibrate_gate && !val_set.is_empty() {
-        gate_calibration::fit(&val_set, &raw)
+        CalibrationFit {
+            out_of_scene: gate_calibration::out_of_scene(&val_set, &raw),
+            ..gate_calibration::fit(&val_set, &raw)
+        }
     } else {
         let m = val_uncalibrated.stats().fused.mean;
         CalibrationFit {
@@ -660,6 +663,8 @@ pub fn train(
             before_mean_deg: m,
             after_mean_deg: m,
             identity_feasible: true,
+            good_prior_bins: Vec::new(),
+            out_of_scene: None,
         }
     };
     let val = score(&val_set, &raw, &calibration.chosen);
@@ -710,6 +715,31 @@ pub fn train(
         crate::metrics::bins_table(&val.bins())
     )
     .ok();
+    for b in &calibration.good_prior_bins {
+        writeln!(
+            log,
+            "good-prior bin {}: {} frames in {} scenes, fused - prior {:+.3}°, with the scene margin {:+.3}° (must be <= 0)",
+            b.bin, b.n, b.scenes, b.mean_diff_deg, b.upper_deg
+        )
+        .ok();
+    }
+    if let Some(o) = &calibration.out_of_scene {
+        let bins: Vec<String> = o
+            .bins
+            .iter()
+            .map(|b| format!("{} {:.2} vs {:.2} ({})", b.bin, b.fused, b.prior, b.n))
+            .collect();
+        writeln!(
+            log,
+            "gate calibration left out one validation scene at a time ({} folds, {} with delta on): fused {:.2}° vs prior {:.2}°; by prior error, fused vs prior: {}",
+            o.scenes,
+            o.folds_with_delta,
+            o.fused_mean_deg,
+            o.prior_mean_deg,
+            bins.join(", ")
+        )
+        .ok();
+    }
     Ok(TrainOutcome {
         weights,
         standardization,
