@@ -204,6 +204,30 @@ fn a_run_writes_a_model_dir_that_loads_and_fine_tunes() {
             .len(),
         6
     );
+    // The gate calibration's good-prior bins meet its margin, and the leave-one-scene-out
+    // check, when there are enough validation scenes, scores every validation frame once.
+    let cal = &json["gate_calibration"];
+    for b in cal["good_prior_bins"].as_array().unwrap() {
+        assert!(b["upper_deg"].as_f64().unwrap() <= 1e-3, "{b}");
+        assert!(
+            b["upper_deg"].as_f64() >= b["mean_diff_deg"].as_f64(),
+            "{b}"
+        );
+    }
+    match va.len() {
+        n if n >= 3 => {
+            let o = &cal["out_of_scene"];
+            assert_eq!(o["scenes"], n);
+            let frames: u64 = o["bins"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|b| b["n"].as_u64().unwrap())
+                .sum();
+            assert_eq!(frames as usize, m.data.val_frames);
+        }
+        _ => assert!(cal["out_of_scene"].is_null(), "{cal}"),
+    }
     let loaded = load_model_dir(&out).unwrap();
     assert_eq!(loaded.weights.dims.features, 48);
 
