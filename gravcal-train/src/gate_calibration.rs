@@ -287,8 +287,9 @@ fn select(frames: &Frames, raw: &RawOutputs, idx: &[usize]) -> (Frames, RawOutpu
     (f, r)
 }
 
-/// Leave-one-scene-out check of [`fit`] (see [`OutOfScene`]); `None` with fewer than 3 scenes.
-pub fn out_of_scene(frames: &Frames, raw: &RawOutputs) -> Option<OutOfScene> {
+/// Leave-one-scene-out check of [`fit_with_margin`] at margin `z` (see [`OutOfScene`]); `None`
+/// with fewer than 3 scenes.
+pub fn out_of_scene(frames: &Frames, raw: &RawOutputs, z: f64) -> Option<OutOfScene> {
     let (scene, n_scenes) = frames.scene_ids();
     if n_scenes < 3 {
         return None;
@@ -299,7 +300,7 @@ pub fn out_of_scene(frames: &Frames, raw: &RawOutputs) -> Option<OutOfScene> {
         let (rest, out): (Vec<usize>, Vec<usize>) =
             (0..frames.len()).partition(|&i| scene[i] != held);
         let (fr, rr) = select(frames, raw, &rest);
-        let cal = fit(&fr, &rr).chosen;
+        let cal = fit_with_margin(&fr, &rr, z).chosen;
         folds_with_delta += usize::from(cal.delta_scale > 0.0);
         let (fo, ro) = select(frames, raw, &out);
         let s = score(&fo, &ro, &cal);
@@ -415,7 +416,7 @@ mod tests {
     #[test]
     fn out_of_scene_check_scores_every_frame_once_on_a_fit_without_its_scene() {
         let (f, r) = one_bad_scene();
-        let o = out_of_scene(&f, &r).unwrap();
+        let o = out_of_scene(&f, &r, MARGIN_Z).unwrap();
         assert_eq!(o.scenes, 5);
         assert_eq!(o.bins.iter().map(|b| b.n).sum::<usize>(), f.len());
         assert!((o.prior_mean_deg - crate::metrics::mean(&f.prior_err_deg)).abs() < 1e-9);
@@ -425,6 +426,43 @@ mod tests {
         // Fewer than three scenes: no check.
         let two: Vec<usize> = (0..80).collect();
         let (f2, r2) = select(&f, &r, &two);
-        assert!(out_of_scene(&f2, &r2).is_none());
+        assert!(out_of_scene(&f2, &r2, MARGIN_Z).is_none());
+    }
+
+    #[test]
+    fn margin_zero_is_the_earlier_rule_on_bin_means() {
+        let (f, r) = one_bad_scene();
+        // The rule before the margin: per good-prior bin, mean fused <= mean prior + slack.
+        let mut best = (f64::INFINITY, GateCalibration::IDENTITY);
+        let mut biases: Vec<f32> = (-16..=8).map(|b| b as f32 * 0.5).collect();
+        biases.push(-30.0);
+        let mut grid = vec![GateCalibration::IDENTITY];
+        for delta_scale in [1.0f32, 0.5, 0.0] {
+            for tau_scale in [1.0f32, 0.5, 2.0] {
+                for &tau_bias in &biases {
+                    grid.push(GateCalibration {
+                        delta_scale,
+                        tau_scale,
+                        tau_bias,
+                    });
+                }
+            }
+        }
+        for cal in grid {
+            let s = score(&f, &r, &cal);
+            let ok = s
+                .bins()
+                .iter()
+                .zip(crate::metrics::PRIOR_ERR_BINS)
+                .filter(|(b, (_, hi))| *hi <= GOOD_PRIOR_DEG && b.n > 0)
+                .all(|(b, _)| b.fused <= b.prior + SLACK_DEG);
+            let m = crate::metrics::mean(&s.fused);
+            if ok && m < best.0 {
+                best = (m, cal);
+            }
+        }
+        let z0 = fit_with_margin(&f, &r, 0.0);
+        assert_eq!(z0.chosen, best.1);
+        assert!((z0.after_mean_deg - best.0).abs() < 1e-12);
     }
 }

@@ -68,6 +68,10 @@ struct Cli {
     /// 0.998) and validate, choose the best epoch and export with the averaged weights.
     #[arg(long, value_name = "DECAY")]
     ema: Option<f64>,
+    /// The gate calibration's margin for unseen scenes: each good-prior bin's mean of
+    /// fused − prior plus Z scene-clustered standard errors must be ≤ 0 (0: the mean alone).
+    #[arg(long, value_name = "Z", default_value_t = gravcal_train::gate_calibration::MARGIN_Z)]
+    gate_margin: f64,
     /// Train only the first N epochs of the `--epochs` cosine schedule (the best epoch is
     /// chosen among them): a run that overfits after a few epochs, at the same learning rates.
     #[arg(long, value_name = "N")]
@@ -78,7 +82,7 @@ struct Cli {
     #[arg(long, value_name = "MODEL_DIR", conflicts_with_all = [
         "epochs", "batch", "lr_heads", "lr_backbone", "seed", "spatial_neck", "init",
         "finetune_frames", "hidden", "no_standardize", "no_gate_calibration", "lambda_img", "ema",
-        "stop_after",
+        "stop_after", "gate_margin",
     ])]
     requantize: Option<PathBuf>,
 }
@@ -144,6 +148,7 @@ fn main() -> ExitCode {
             lambda_img: cli.lambda_img,
             ema: cli.ema,
             stop_after: cli.stop_after,
+            gate_margin_z: cli.gate_margin,
         },
         calibration_frames,
         command_line,

@@ -74,6 +74,9 @@ pub struct TrainConfig {
     /// Train only the first N epochs of the `epochs`-epoch schedule (the learning rate follows
     /// the full cosine schedule); the best epoch is chosen among those trained. `None`: all.
     pub stop_after: Option<usize>,
+    /// The gate calibration's margin for unseen scenes, in scene-clustered standard errors
+    /// ([`crate::gate_calibration::MARGIN_Z`]; 0: the mean alone, the rule before the margin).
+    pub gate_margin_z: f64,
 }
 
 impl Default for TrainConfig {
@@ -95,6 +98,7 @@ impl Default for TrainConfig {
             lambda_img: crate::loss::LAMBDA_IMG,
             ema: None,
             stop_after: None,
+            gate_margin_z: gate_calibration::MARGIN_Z,
         }
     }
 }
@@ -330,6 +334,12 @@ pub fn train(
             "stop-after must be in 1..={} (the schedule's epochs), got {}",
             cfg.epochs,
             cfg.stop_after.unwrap_or_default()
+        )));
+    }
+    if !(cfg.gate_margin_z.is_finite() && cfg.gate_margin_z >= 0.0) {
+        return Err(TrainError::Config(format!(
+            "gate-margin must be finite and >= 0, got {}",
+            cfg.gate_margin_z
         )));
     }
     if cfg.ema.is_some_and(|d| !(d > 0.0 && d < 1.0)) {
@@ -653,8 +663,8 @@ pub fn train(
     let val_uncalibrated = score(&val_set, &raw, &GateCalibration::IDENTITY);
     let calibration = if cfg.calibrate_gate && !val_set.is_empty() {
         CalibrationFit {
-            out_of_scene: gate_calibration::out_of_scene(&val_set, &raw),
-            ..gate_calibration::fit(&val_set, &raw)
+            out_of_scene: gate_calibration::out_of_scene(&val_set, &raw, cfg.gate_margin_z),
+            ..gate_calibration::fit_with_margin(&val_set, &raw, cfg.gate_margin_z)
         }
     } else {
         let m = val_uncalibrated.stats().fused.mean;

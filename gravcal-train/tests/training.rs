@@ -99,6 +99,12 @@ fn stop_after_trains_the_first_epochs_of_the_full_schedule() {
         let e = train(&ds, &c, &mut Vec::new()).unwrap_err().to_string();
         assert!(e.contains("stop-after"), "{e}");
     }
+    c.stop_after = None;
+    for bad in [-1.0, f64::NAN, f64::INFINITY] {
+        c.gate_margin_z = bad;
+        let e = train(&ds, &c, &mut Vec::new()).unwrap_err().to_string();
+        assert!(e.contains("gate-margin"), "{e}");
+    }
 }
 
 #[test]
