@@ -285,6 +285,67 @@ pub struct GateBin {
     pub mean_tau: Option<f64>,
 }
 
+/// Fused against the IMU prior in one prior-error bin: the issue's "never worse than the
+/// prior where the prior is good", with the scene-to-scene uncertainty of the difference.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct FusedVsPriorBin {
+    /// Label, e.g. `<10` or `10-20` (degrees of prior error).
+    pub label: String,
+    /// Frames in the bin with a fused answer.
+    pub count: usize,
+    /// Scenes among them (sessions grouped as the dataset builder groups splits).
+    pub scenes: usize,
+    /// Mean prior error, degrees.
+    pub prior_mean: Option<f64>,
+    /// Mean fused error, degrees.
+    pub fused_mean: Option<f64>,
+    /// Mean of fused − prior error, degrees (negative: better than the prior).
+    pub diff_mean: Option<f64>,
+    /// Its standard error clustered by scene; `None` with fewer than two scenes.
+    pub diff_se: Option<f64>,
+}
+
+/// Fused vs prior per prior-error bin ([`PRIOR_ERROR_BIN_EDGES_DEG`]), frames with a fused
+/// answer only.
+fn fused_vs_prior_bins(frames: &[FramePrediction]) -> Vec<FusedVsPriorBin> {
+    let mut scene_ids = std::collections::HashMap::<String, usize>::new();
+    let e = &PRIOR_ERROR_BIN_EDGES_DEG;
+    (0..=e.len())
+        .map(|b| {
+            let label = match b {
+                0 => format!("<{}", e[0]),
+                b if b == e.len() => format!(">{}", e[b - 1]),
+                b => format!("{}-{}", e[b - 1], e[b]),
+            };
+            let (mut diff, mut prior, mut fused, mut scene) = (vec![], vec![], vec![], vec![]);
+            for f in frames.iter().filter(|f| open_bin(f.prior_err_deg, e) == b) {
+                let Some(g) = f.fused else { continue };
+                let err = angle_deg(&g, &f.gt);
+                let n = scene_ids.len();
+                scene.push(
+                    *scene_ids
+                        .entry(crate::recording_sim::session_scene(&f.session))
+                        .or_insert(n),
+                );
+                diff.push(err - f.prior_err_deg);
+                prior.push(f.prior_err_deg);
+                fused.push(err);
+            }
+            let c = crate::stats::clustered_mean(&diff, &scene);
+            let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+            FusedVsPriorBin {
+                label,
+                count: diff.len(),
+                scenes: c.map_or(0, |c| c.groups),
+                prior_mean: mean(&prior),
+                fused_mean: mean(&fused),
+                diff_mean: c.map(|c| c.mean),
+                diff_se: c.and_then(|c| c.se),
+            }
+        })
+        .collect()
+}
+
 /// Angular difference between the int8 and f32 fused outputs.
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct Int8VsF32 {
@@ -321,6 +382,8 @@ pub struct Metrics {
     pub gate_by_prior_error: Vec<GateBin>,
     /// Mean τ by non-gravity ratio.
     pub gate_by_nongravity_ratio: Vec<GateBin>,
+    /// Fused vs prior error by prior error, with the difference's scene-clustered SE.
+    pub fused_vs_prior_by_prior_error: Vec<FusedVsPriorBin>,
     /// Spearman rank correlation of τ with the prior error; `None` with fewer than two frames
     /// with τ or when either has no spread.
     pub spearman_tau_prior_error: Option<f64>,
@@ -530,6 +593,7 @@ impl Metrics {
             tilt_bins,
             gate_by_prior_error,
             gate_by_nongravity_ratio,
+            fused_vs_prior_by_prior_error: fused_vs_prior_bins(frames),
             spearman_tau_prior_error: spearman(&taus, &prior_errs),
             int8_vs_f32_deg,
             latency_ms: Latency::default(),
@@ -618,6 +682,55 @@ pub(crate) mod tests {
 
     fn close(a: Option<f64>, b: f64) -> bool {
         a.is_some_and(|a| (a - b).abs() < 1e-9)
+    }
+
+    #[test]
+    fn fused_vs_prior_bins_group_frames_by_scene() {
+        // Below 10°: scene p (two sessions, one mirrored) 2° better than the prior on three
+        // frames, scene q 1° worse on two; one frame of q without a fused answer.
+        let rows = [
+            ("p_1k-s1", 5.0, Some(3.0)),
+            ("p_1k-s1", 6.0, Some(4.0)),
+            ("p_1k~mirror-s2", 5.0, Some(3.0)),
+            ("q-s3", 5.0, Some(6.0)),
+            ("q-s3", 7.0, Some(8.0)),
+            ("q-s3", 8.0, None),
+            ("q-s4", 15.0, Some(12.0)),
+        ];
+        let frames: Vec<FramePrediction> = rows
+            .iter()
+            .enumerate()
+            .map(|(i, &(session, prior, fused))| {
+                let mut f =
+                    FramePrediction::new(format!("{i}"), session, at(40.0), at(40.0 + prior), 0.0);
+                f.fused = fused.map(|e| at(40.0 + e));
+                f
+            })
+            .collect();
+        let m = Metrics::compute(&frames).unwrap();
+        let b = &m.fused_vs_prior_by_prior_error;
+        assert_eq!(b.len(), 6);
+        assert_eq!(
+            (b[0].label.as_str(), b[0].count, b[0].scenes),
+            ("<10", 5, 2)
+        );
+        assert!(close(b[0].prior_mean, 28.0 / 5.0));
+        assert!(close(b[0].fused_mean, 24.0 / 5.0));
+        // Differences -2, -2, -2 | +1, +1: mean -0.8; scene sums -6 and 2 deviate by ∓3.6
+        // from n_s · mean, SE² = 2/1 · 2 · 3.6² / 25.
+        assert!(close(b[0].diff_mean, -0.8));
+        assert!(close(
+            b[0].diff_se,
+            (2.0f64 * 2.0 * 3.6 * 3.6 / 25.0).sqrt()
+        ));
+        // One scene: no SE.
+        assert_eq!(
+            (b[1].label.as_str(), b[1].count, b[1].scenes),
+            ("10-20", 1, 1)
+        );
+        assert!(close(b[1].diff_mean, -3.0) && b[1].diff_se.is_none());
+        assert_eq!((b[5].label.as_str(), b[5].count), (">60", 0));
+        assert!(b[5].diff_mean.is_none() && b[5].fused_mean.is_none());
     }
 
     #[test]

@@ -576,6 +576,13 @@ pub fn scene_of(recording_name: &str) -> String {
     }
 }
 
+/// The panorama scene of a simulated session (its recording name): [`scene_of`], then
+/// [`crate::panorama::scene_of`], so that mirrored sessions and the resolution suffixes of a
+/// panorama's files count as one scene, as the dataset builder groups its splits.
+pub fn session_scene(session: &str) -> String {
+    crate::panorama::scene_of(&scene_of(session))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -231,6 +231,31 @@ pub fn render_markdown(m: &Metrics, frames: &[FramePrediction]) -> String {
     }
     out.push('\n');
 
+    let _ = writeln!(out, "## Fused vs IMU prior by prior error\n");
+    let _ = writeln!(
+        out,
+        "Mean errors (°) of the frames with a fused answer; fused − prior with its standard error clustered by scene (frames of a scene are not independent).\n"
+    );
+    let _ = writeln!(
+        out,
+        "| Prior error (°) | Frames | Scenes | Prior | Fused | Fused − prior | SE (scenes) |"
+    );
+    let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|");
+    for b in &m.fused_vs_prior_by_prior_error {
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {} | {} |",
+            b.label,
+            b.count,
+            b.scenes,
+            cell(b.prior_mean, 2),
+            cell(b.fused_mean, 2),
+            cell(b.diff_mean, 2),
+            cell(b.diff_se, 2)
+        );
+    }
+    out.push('\n');
+
     gate_table(
         &mut out,
         "Gate τ by IMU prior error",
@@ -348,6 +373,18 @@ mod tests {
         assert!(md.contains("| VP estimator | 5.50 |"));
         assert!(md.contains("Spearman rank correlation of τ with the prior error: 0.400"));
         assert!(md.contains("Remap 1.50, backbone 12.25."));
+        // Frame a: prior 5°, fused 2°, alone in its bin.
+        assert!(
+            md.contains("| <10 | 1 | 1 | 5.00 | 2.00 | -3.00 | — |"),
+            "{md}"
+        );
+        assert_eq!(
+            json["fused_vs_prior_by_prior_error"]
+                .as_array()
+                .unwrap()
+                .len(),
+            6
+        );
 
         for name in [TILT_FIGURE_PNG, TAU_FIGURE_PNG] {
             let img = image::open(out.join(name)).unwrap().into_rgb8();

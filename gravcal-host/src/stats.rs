@@ -53,9 +53,73 @@ pub fn percentile_sorted(sorted: &[f64], p: f64) -> f64 {
     }
 }
 
+/// A mean and its standard error clustered by group (e.g. frames by scene: frames of one
+/// scene are not independent draws, a new scene is).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct ClusteredMean {
+    /// Values.
+    pub n: usize,
+    /// Groups among them.
+    pub groups: usize,
+    /// Mean over all values.
+    pub mean: f64,
+    /// `SE² = G/(G−1) · Σ_g (Σ_{i∈g} xᵢ − n_g·mean)² / n²` over the `G` groups; `None` with
+    /// fewer than two groups.
+    pub se: Option<f64>,
+}
+
+/// The mean of `values` and its group-clustered standard error (`group[i]` is the group of
+/// `values[i]`, any numbering); `None` when empty. Panics if the lengths differ.
+pub fn clustered_mean(values: &[f64], group: &[usize]) -> Option<ClusteredMean> {
+    assert_eq!(values.len(), group.len(), "one group per value");
+    if values.is_empty() {
+        return None;
+    }
+    let mut sums = std::collections::BTreeMap::<usize, (f64, usize)>::new();
+    for (&v, &g) in values.iter().zip(group) {
+        let e = sums.entry(g).or_default();
+        e.0 += v;
+        e.1 += 1;
+    }
+    let n = values.len() as f64;
+    let mean = sums.values().map(|s| s.0).sum::<f64>() / n;
+    let g = sums.len();
+    let se = (g >= 2).then(|| {
+        let ss: f64 = sums
+            .values()
+            .map(|&(sum, k)| (sum - k as f64 * mean).powi(2))
+            .sum();
+        (g as f64 / (g as f64 - 1.0) * ss).sqrt() / n
+    });
+    Some(ClusteredMean {
+        n: values.len(),
+        groups: g,
+        mean,
+        se,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn clustered_mean_of_groups() {
+        assert_eq!(clustered_mean(&[], &[]), None);
+        let one = clustered_mean(&[1.0, 3.0], &[7, 7]).unwrap();
+        assert_eq!((one.n, one.groups, one.mean, one.se), (2, 1, 2.0, None));
+        // Three groups, sums -2, -2, 3.4 of two values each: mean -0.1, and
+        // SE² = 3/2 · (1.8² + 1.8² + 3.6²) / 36 = 0.81.
+        let c = clustered_mean(&[-1.0, -1.0, -1.0, -1.0, 1.7, 1.7], &[0, 0, 5, 5, 2, 2]).unwrap();
+        assert_eq!((c.n, c.groups), (6, 3));
+        assert!((c.mean + 0.1).abs() < 1e-12);
+        assert!((c.se.unwrap() - 0.9).abs() < 1e-12, "{c:?}");
+        // No spread between groups: SE 0.
+        assert_eq!(
+            clustered_mean(&[0.5; 4], &[0, 1, 2, 3]).unwrap().se,
+            Some(0.0)
+        );
+    }
 
     #[test]
     fn percentiles_match_numpy() {

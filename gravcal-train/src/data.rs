@@ -28,11 +28,6 @@ pub struct Frames {
     pub session: Vec<String>,
 }
 
-/// The scene of a session: its panorama as the dataset builder groups splits.
-fn scene_key(session: &str) -> String {
-    gravcal_host::panorama::scene_of(&gravcal_host::recording_sim::scene_of(session))
-}
-
 /// Unit vector of a dataset triple, or `None` when it has no direction.
 fn unit(v: [f64; 3]) -> Option<[f64; 3]> {
     let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
@@ -143,7 +138,9 @@ impl Frames {
         let mut scenes = std::collections::BTreeMap::<String, bool>::new();
         for s in &self.session {
             let rec = gravcal_host::recording_sim::scene_of(s);
-            *scenes.entry(scene_key(s)).or_default() |= rec.ends_with(MIRROR_SUFFIX);
+            *scenes
+                .entry(gravcal_host::recording_sim::session_scene(s))
+                .or_default() |= rec.ends_with(MIRROR_SUFFIX);
         }
         scenes
             .into_iter()
@@ -160,7 +157,8 @@ impl Frames {
             .iter()
             .map(|s| {
                 let n = ids.len();
-                *ids.entry(scene_key(s)).or_insert(n)
+                *ids.entry(gravcal_host::recording_sim::session_scene(s))
+                    .or_insert(n)
             })
             .collect();
         (per_frame, ids.len())

@@ -119,39 +119,22 @@ pub struct CalibrationFit {
     pub out_of_scene: Option<OutOfScene>,
 }
 
-/// Scene-clustered upper bound of the mean of `diff` over the frames `in_bin`: `(D, D + z·SE)`
-/// with `SE² = G/(G−1) · Σ_s (Σ_{i∈s} d_i − n_s D)² / N²` over the `G` scenes present.
+/// Scene-clustered upper bound of the mean of `diff` over the frames `in_bin`:
+/// `(D, D + z·SE, frames, scenes)` ([`gravcal_host::stats::clustered_mean`]; SE 0 with one
+/// scene), all zero for an empty bin.
 pub fn clustered_upper(
     diff: &[f64],
     in_bin: &[bool],
     scene: &[usize],
-    n_scenes: usize,
     z: f64,
 ) -> (f64, f64, usize, usize) {
-    let mut sum = vec![0.0f64; n_scenes];
-    let mut cnt = vec![0usize; n_scenes];
-    for i in (0..diff.len()).filter(|&i| in_bin[i]) {
-        sum[scene[i]] += diff[i];
-        cnt[scene[i]] += 1;
+    let idx: Vec<usize> = (0..diff.len()).filter(|&i| in_bin[i]).collect();
+    let v: Vec<f64> = idx.iter().map(|&i| diff[i]).collect();
+    let g: Vec<usize> = idx.iter().map(|&i| scene[i]).collect();
+    match gravcal_host::stats::clustered_mean(&v, &g) {
+        Some(c) => (c.mean, c.mean + z * c.se.unwrap_or(0.0), c.n, c.groups),
+        None => (0.0, 0.0, 0, 0),
     }
-    let n: usize = cnt.iter().sum();
-    if n == 0 {
-        return (0.0, 0.0, 0, 0);
-    }
-    let d = sum.iter().sum::<f64>() / n as f64;
-    let g = cnt.iter().filter(|&&c| c > 0).count();
-    let se = if g >= 2 {
-        let ss: f64 = sum
-            .iter()
-            .zip(&cnt)
-            .filter(|(_, c)| **c > 0)
-            .map(|(s, &c)| (s - c as f64 * d).powi(2))
-            .sum();
-        (g as f64 / (g as f64 - 1.0) * ss).sqrt() / n as f64
-    } else {
-        0.0
-    };
-    (d, d + z * se, n, g)
 }
 
 /// The good-prior bins of `cal`, and its mean fused error.
@@ -169,7 +152,7 @@ fn evaluate(
         .filter(|(_, hi)| *hi <= GOOD_PRIOR_DEG)
         .filter_map(|&(lo, hi)| {
             let in_bin: Vec<bool> = s.prior.iter().map(|&p| p >= lo && p < hi).collect();
-            let (d, upper, n, g) = clustered_upper(&diff, &in_bin, &scenes.0, scenes.1, z);
+            let (d, upper, n, g) = clustered_upper(&diff, &in_bin, &scenes.0, z);
             (n > 0).then(|| BinMargin {
                 bin: format!("{lo:.0}-{hi:.0}"),
                 n,
@@ -337,14 +320,14 @@ mod tests {
     fn clustered_margin_is_zero_for_an_exact_fallback_and_grows_with_scene_spread() {
         let scene = [0, 0, 1, 1, 2, 2];
         let all = [true; 6];
-        let (d, u, n, g) = clustered_upper(&[0.0; 6], &all, &scene, 3, MARGIN_Z);
+        let (d, u, n, g) = clustered_upper(&[0.0; 6], &all, &scene, MARGIN_Z);
         assert_eq!((d, u, n, g), (0.0, 0.0, 6, 3));
         // Mean -0.1 everywhere: no spread, the bound is the mean.
-        let (d, u, _, _) = clustered_upper(&[-0.1; 6], &all, &scene, 3, MARGIN_Z);
+        let (d, u, _, _) = clustered_upper(&[-0.1; 6], &all, &scene, MARGIN_Z);
         assert!((d + 0.1).abs() < 1e-12 && (u - d).abs() < 1e-12);
         // Same mean, but one scene much worse than the others: refused.
         let diff = [-1.0, -1.0, -1.0, -1.0, 1.7, 1.7];
-        let (d, u, _, _) = clustered_upper(&diff, &all, &scene, 3, MARGIN_Z);
+        let (d, u, _, _) = clustered_upper(&diff, &all, &scene, MARGIN_Z);
         assert!((d + 0.1).abs() < 1e-12, "{d}");
         // SE² = 3/2 · ((-2+0.2)² + (-2+0.2)² + (3.4+0.2)²) / 36 = 0.81.
         assert!((u - (d + MARGIN_Z * 0.9)).abs() < 1e-9, "{u}");
@@ -356,11 +339,11 @@ mod tests {
         let scene = [0, 0, 1, 1];
         let diff = [-0.5, -0.5, 9.0, 9.0];
         let in_bin = [true, true, false, false];
-        let (d, u, n, g) = clustered_upper(&diff, &in_bin, &scene, 2, MARGIN_Z);
+        let (d, u, n, g) = clustered_upper(&diff, &in_bin, &scene, MARGIN_Z);
         assert_eq!((n, g), (2, 1));
         assert_eq!((d, u), (-0.5, -0.5));
         assert_eq!(
-            clustered_upper(&diff, &[false; 4], &scene, 2, MARGIN_Z),
+            clustered_upper(&diff, &[false; 4], &scene, MARGIN_Z),
             (0.0, 0.0, 0, 0)
         );
     }

@@ -283,7 +283,7 @@ pub fn build(
     report.backbone_s = start.elapsed().as_secs_f64();
     write_json(&opts.out.join("failed.json"), &report.failed)?;
     let sessions = list_sessions(&opts.out)?;
-    let scene = |s: &str| crate::panorama::scene_of(&crate::recording_sim::scene_of(s));
+    let scene = crate::recording_sim::session_scene;
     let splits = if opts.keep_splits {
         extend_splits(&kept, &sessions, &scene, opts.split, opts.seed)
     } else {
