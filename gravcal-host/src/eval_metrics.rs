@@ -312,11 +312,7 @@ fn fused_vs_prior_bins(frames: &[FramePrediction]) -> Vec<FusedVsPriorBin> {
     let e = &PRIOR_ERROR_BIN_EDGES_DEG;
     (0..=e.len())
         .map(|b| {
-            let label = match b {
-                0 => format!("<{}", e[0]),
-                b if b == e.len() => format!(">{}", e[b - 1]),
-                b => format!("{}-{}", e[b - 1], e[b]),
-            };
+            let (_, _, label) = open_bin_label(b, e, |v| format!("{v}"));
             let (mut diff, mut prior, mut fused, mut scene) = (vec![], vec![], vec![], vec![]);
             for f in frames.iter().filter(|f| open_bin(f.prior_err_deg, e) == b) {
                 let Some(g) = f.fused else { continue };
@@ -501,6 +497,23 @@ pub fn spearman(x: &[f64], y: &[f64]) -> Option<f64> {
     Some((sxy / (sxx * syy).sqrt()).clamp(-1.0, 1.0))
 }
 
+/// Edges and label of open bin `b` of `edges` ([`open_bin`]): `<10`, `10-20`, `>60`.
+fn open_bin_label(
+    b: usize,
+    edges: &[f64],
+    fmt: impl Fn(f64) -> String,
+) -> (Option<f64>, Option<f64>, String) {
+    let lo = b.checked_sub(1).map(|i| edges[i]);
+    let hi = edges.get(b).copied();
+    let label = match (lo, hi) {
+        (None, Some(h)) => format!("<{}", fmt(h)),
+        (Some(l), None) => format!(">{}", fmt(l)),
+        (Some(l), Some(h)) => format!("{}-{}", fmt(l), fmt(h)),
+        (None, None) => "all".into(),
+    };
+    (lo, hi, label)
+}
+
 fn gate_bins(
     frames: &[FramePrediction],
     edges: &[f64],
@@ -509,14 +522,7 @@ fn gate_bins(
 ) -> Vec<GateBin> {
     (0..=edges.len())
         .map(|b| {
-            let lo = b.checked_sub(1).map(|i| edges[i]);
-            let hi = edges.get(b).copied();
-            let label = match (lo, hi) {
-                (None, Some(h)) => format!("<{}", fmt(h)),
-                (Some(l), None) => format!(">{}", fmt(l)),
-                (Some(l), Some(h)) => format!("{}-{}", fmt(l), fmt(h)),
-                (None, None) => "all".into(),
-            };
+            let (lo, hi, label) = open_bin_label(b, edges, &fmt);
             let in_bin: Vec<&FramePrediction> = frames
                 .iter()
                 .filter(|f| open_bin(value(f), edges) == b)
