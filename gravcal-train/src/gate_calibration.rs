@@ -142,7 +142,7 @@ fn evaluate(
     frames: &Frames,
     raw: &RawOutputs,
     cal: &GateCalibration,
-    scenes: &(Vec<usize>, usize),
+    scene: &[usize],
     z: f64,
 ) -> (Vec<BinMargin>, f64) {
     let s = score(frames, raw, cal);
@@ -152,7 +152,7 @@ fn evaluate(
         .filter(|(_, hi)| *hi <= GOOD_PRIOR_DEG)
         .filter_map(|&(lo, hi)| {
             let in_bin: Vec<bool> = s.prior.iter().map(|&p| p >= lo && p < hi).collect();
-            let (d, upper, n, g) = clustered_upper(&diff, &in_bin, &scenes.0, z);
+            let (d, upper, n, g) = clustered_upper(&diff, &in_bin, scene, z);
             (n > 0).then(|| BinMargin {
                 bin: format!("{lo:.0}-{hi:.0}"),
                 n,
@@ -176,8 +176,8 @@ pub fn fit(frames: &Frames, raw: &RawOutputs) -> CalibrationFit {
 
 /// [`fit`] with the margin's normal quantile `z` (0: no margin, the mean alone).
 pub fn fit_with_margin(frames: &Frames, raw: &RawOutputs, z: f64) -> CalibrationFit {
-    let scenes = frames.scene_ids();
-    let identity = evaluate(frames, raw, &GateCalibration::IDENTITY, &scenes, z);
+    let (scene, _) = frames.scene_ids();
+    let identity = evaluate(frames, raw, &GateCalibration::IDENTITY, &scene, z);
     let identity_feasible = feasible(&identity.0);
     let before = identity.1;
     let mut best = (
@@ -199,7 +199,7 @@ pub fn fit_with_margin(frames: &Frames, raw: &RawOutputs, z: f64) -> Calibration
                     tau_scale,
                     tau_bias,
                 };
-                let (bins, m) = evaluate(frames, raw, &cal, &scenes, z);
+                let (bins, m) = evaluate(frames, raw, &cal, &scene, z);
                 if feasible(&bins) && m < best.0 {
                     best = (m, cal, bins);
                 }
