@@ -169,6 +169,22 @@ fn feasible(bins: &[BinMargin]) -> bool {
     bins.iter().all(|b| b.upper_deg <= SLACK_DEG)
 }
 
+/// The settings [`fit`] tries after the identity, in the order it tries them (the first of
+/// equal means wins): `s_δ` ∈ {1, ½, 0} × `s_τ` ∈ {1, ½, 2} × `b_τ` ∈ {−8, −7.5, …, 4} ∪ {−30}.
+fn grid() -> impl Iterator<Item = GateCalibration> {
+    let biases = (-16..=8).map(|b| b as f32 * 0.5).chain([-30.0f32]);
+    [1.0f32, 0.5, 0.0].into_iter().flat_map(move |delta_scale| {
+        let biases = biases.clone();
+        [1.0f32, 0.5, 2.0].into_iter().flat_map(move |tau_scale| {
+            biases.clone().map(move |tau_bias| GateCalibration {
+                delta_scale,
+                tau_scale,
+                tau_bias,
+            })
+        })
+    })
+}
+
 /// Grid search on validation frames (see the module docs).
 pub fn fit(frames: &Frames, raw: &RawOutputs) -> CalibrationFit {
     fit_with_margin(frames, raw, MARGIN_Z)
@@ -189,21 +205,10 @@ pub fn fit_with_margin(frames: &Frames, raw: &RawOutputs, z: f64) -> Calibration
         GateCalibration::IDENTITY,
         identity.0,
     );
-    let mut biases: Vec<f32> = (-16..=8).map(|b| b as f32 * 0.5).collect();
-    biases.push(-30.0);
-    for delta_scale in [1.0f32, 0.5, 0.0] {
-        for tau_scale in [1.0f32, 0.5, 2.0] {
-            for &tau_bias in &biases {
-                let cal = GateCalibration {
-                    delta_scale,
-                    tau_scale,
-                    tau_bias,
-                };
-                let (bins, m) = evaluate(frames, raw, &cal, &scene, z);
-                if feasible(&bins) && m < best.0 {
-                    best = (m, cal, bins);
-                }
-            }
+    for cal in grid() {
+        let (bins, m) = evaluate(frames, raw, &cal, &scene, z);
+        if feasible(&bins) && m < best.0 {
+            best = (m, cal, bins);
         }
     }
     CalibrationFit {
@@ -417,21 +422,7 @@ mod tests {
         let (f, r) = one_bad_scene();
         // The rule before the margin: per good-prior bin, mean fused <= mean prior + slack.
         let mut best = (f64::INFINITY, GateCalibration::IDENTITY);
-        let mut biases: Vec<f32> = (-16..=8).map(|b| b as f32 * 0.5).collect();
-        biases.push(-30.0);
-        let mut grid = vec![GateCalibration::IDENTITY];
-        for delta_scale in [1.0f32, 0.5, 0.0] {
-            for tau_scale in [1.0f32, 0.5, 2.0] {
-                for &tau_bias in &biases {
-                    grid.push(GateCalibration {
-                        delta_scale,
-                        tau_scale,
-                        tau_bias,
-                    });
-                }
-            }
-        }
-        for cal in grid {
+        for cal in std::iter::once(GateCalibration::IDENTITY).chain(grid()) {
             let s = score(&f, &r, &cal);
             let ok = s
                 .bins()
