@@ -5,11 +5,9 @@
 //! `g_corr`, image-only = `g_img`, τ), and the VP estimator on the frame's image undistorted by
 //! the same remap as the backbone's input but at 448×448 (LSD needs more pixels than 224),
 //! with the remap's ideal pinhole as its intrinsics. Latency: the remap and the backbone are
-//! timed on the first frames that have an image (single-threaded).
-//!
-//! The gate diagnostics bin the *magnitude* `|r|` of the paper's non-gravity ratio
-//! `r = ‖a‖/g − 1`: its bins (`< 0.05` … `> 0.50`) only make sense for how far the specific
-//! force is from 1 g, and free fall or a braking drone give `r < 0`.
+//! timed on the first frames that have an image (single-threaded). With `mirror_tta` the
+//! heads' answers come instead from features recomputed from each frame's image and its mirror
+//! ([`crate::mirror_tta`]; two backbone passes per frame).
 //!
 //! The gate diagnostics bin the *magnitude* `|r|` of the paper's non-gravity ratio
 //! `r = ‖a‖/g − 1`: its bins (`< 0.05` … `> 0.50`) only make sense for how far the specific
@@ -25,8 +23,9 @@ use crate::backbone::runtime::Backbone;
 use crate::dataset::format::read_camera;
 use crate::dataset::{Dataset, DatasetError, Split};
 use crate::eval_metrics::{FramePrediction, Latency};
+use crate::mirror_tta;
 use crate::model::Model;
-use crate::predict::{PredictError, predict_features};
+use crate::predict::{PredictError, backbone_features, predict_features};
 use crate::vp_estimator::{Pinhole, VpSettings, estimate_gravity};
 
 /// Side of the undistorted view the VP estimator sees, px.
@@ -46,6 +45,9 @@ pub enum EvalError {
         /// The cause.
         source: PredictError,
     },
+    /// Mirror test-time augmentation recomputes the features and needs the backbone.
+    #[error("mirror test-time augmentation needs the backbone")]
+    NeedsBackbone,
     /// The split has no frames.
     #[error("{0}: the {1} split has no frames")]
     EmptySplit(String, &'static str),
@@ -86,14 +88,21 @@ pub fn vp_for_frame(
         .map(|e| [e.g_cam.x, e.g_cam.y, e.g_cam.z])
 }
 
-/// Every method on every frame of `split`. `backbone`: for the latency figures only.
+/// Every method on every frame of `split`. `backbone`: for the latency figures, and for the
+/// features of `mirror_tta`.
 pub fn evaluate(
     dataset: &Path,
     split: Split,
     model: &Model,
     backbone: Option<&Backbone>,
     with_vp: bool,
+    mirror_tta: bool,
 ) -> Result<(Vec<FramePrediction>, Latency), EvalError> {
+    let tta_backbone = match (mirror_tta, backbone) {
+        (false, _) => None,
+        (true, Some(b)) => Some(b),
+        (true, None) => return Err(EvalError::NeedsBackbone),
+    };
     let data = Dataset::open(dataset, Some(&[split]))?;
     // Only a model on a fine-tuned tail is checked: its heads are meaningless on other
     // features, while heads on the pinned Lite0 may be tried on any compatible backbone.
@@ -137,6 +146,21 @@ pub fn evaluate(
     } else {
         Default::default()
     };
+    let tta_tables: std::collections::HashMap<&str, RemapTable> = match tta_backbone {
+        Some(b) => sessions
+            .iter()
+            .map(|s| {
+                let cam = read_camera(dataset, s)?;
+                let t =
+                    RemapTable::for_manifest(&cam, b.manifest()).map_err(|e| EvalError::Model {
+                        frame: format!("{s} (camera)"),
+                        source: PredictError::Camera(e.to_string()),
+                    })?;
+                Ok((*s, t))
+            })
+            .collect::<Result<_, EvalError>>()?,
+        None => Default::default(),
+    };
     let frames: Vec<FramePrediction> = (0..data.rows.len())
         .into_par_iter()
         .map(|i| {
@@ -145,9 +169,20 @@ pub fn evaluate(
                 frame: r.frame_id.clone(),
                 source,
             };
-            let f = data.feature(i);
-            let p32 = predict_features(model, f, r.prior(), false).map_err(err)?;
-            let p8 = predict_features(model, f, r.prior(), true).map_err(err)?;
+            let (p32, p8) = match (tta_backbone, tta_tables.get(r.session.as_str())) {
+                (Some(b), Some(t)) => {
+                    let (f, fm) = mirror_tta_features(b, t, Path::new(&r.image)).map_err(err)?;
+                    let tta = |int8| mirror_tta::predict(model, &f, &fm, r.prior(), int8);
+                    (tta(false).map_err(err)?, tta(true).map_err(err)?)
+                }
+                _ => {
+                    let f = data.feature(i);
+                    (
+                        predict_features(model, f, r.prior(), false).map_err(err)?,
+                        predict_features(model, f, r.prior(), true).map_err(err)?,
+                    )
+                }
+            };
             let mut fp = FramePrediction::new(
                 &r.frame_id,
                 &r.session,
@@ -168,6 +203,21 @@ pub fn evaluate(
         .collect::<Result<_, EvalError>>()?;
     let latency = backbone.map_or_else(Latency::default, |b| measure_latency(&data, dataset, b));
     Ok((frames, latency))
+}
+
+/// The backbone's features of a frame's image and of its horizontal mirror.
+fn mirror_tta_features(
+    backbone: &Backbone,
+    table: &RemapTable,
+    image: &Path,
+) -> Result<(Vec<f32>, Vec<f32>), PredictError> {
+    let frame = load_rgb8(image)?;
+    let mut input = table
+        .apply_to_vec(&frame.data, frame.width, frame.height)
+        .map_err(|e| PredictError::Camera(e.to_string()))?;
+    let f = backbone_features(backbone, &input)?;
+    mirror_tta::mirror_planar(&mut input, table.target().width);
+    Ok((f, backbone_features(backbone, &input)?))
 }
 
 /// Mean remap and backbone times, ms, over up to 10 frames with an image and a camera.

@@ -43,6 +43,7 @@ pub mod fuzz_entry;
 pub mod heads_blob;
 pub mod imu_csv;
 pub mod labels;
+pub mod mirror_tta;
 pub mod model;
 pub mod overlay;
 pub mod panorama;

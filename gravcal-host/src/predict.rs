@@ -89,6 +89,15 @@ pub fn predict_features(
     })
 }
 
+/// The backbone's feature vector for one normalized planar input.
+pub fn backbone_features(backbone: &Backbone, input: &[f32]) -> Result<Vec<f32>, PredictError> {
+    let out = backbone.run(input)?;
+    out.features
+        .into_iter()
+        .next()
+        .ok_or_else(|| PredictError::Camera("backbone gave no output".into()))
+}
+
 /// Backbone and model together.
 pub struct Predictor {
     /// The backbone.
@@ -117,24 +126,49 @@ impl Predictor {
 
     /// Backbone features of a frame.
     pub fn features(&self, frame: &RgbFrame, table: &RemapTable) -> Result<Vec<f32>, PredictError> {
-        let input = table
+        let input = self.input(frame, table)?;
+        self.run(&input)
+    }
+
+    fn input(&self, frame: &RgbFrame, table: &RemapTable) -> Result<Vec<f32>, PredictError> {
+        table
             .apply_to_vec(&frame.data, frame.width, frame.height)
-            .map_err(|e| PredictError::Camera(e.to_string()))?;
-        let out = self.backbone.run(&input)?;
-        out.features
-            .into_iter()
-            .next()
-            .ok_or_else(|| PredictError::Camera("backbone gave no output".into()))
+            .map_err(|e| PredictError::Camera(e.to_string()))
+    }
+
+    fn run(&self, input: &[f32]) -> Result<Vec<f32>, PredictError> {
+        backbone_features(&self.backbone, input)
+    }
+
+    /// The whole model on a frame; with `mirror_tta`, averaged with its answer on the
+    /// horizontally mirrored frame and prior ([`crate::mirror_tta`]; two backbone passes).
+    pub fn predict_frame(
+        &self,
+        frame: &RgbFrame,
+        table: &RemapTable,
+        g_prior: [f64; 3],
+        int8: bool,
+        mirror_tta: bool,
+    ) -> Result<Prediction, PredictError> {
+        let mut input = self.input(frame, table)?;
+        let f = self.run(&input)?;
+        if !mirror_tta {
+            return predict_features(&self.model, &f, g_prior, int8);
+        }
+        crate::mirror_tta::mirror_planar(&mut input, table.target().width);
+        let fm = self.run(&input)?;
+        crate::mirror_tta::predict(&self.model, &f, &fm, g_prior, int8)
     }
 
     /// The whole model on an image file. `camera`: `None` for a plain photo (centred
-    /// principal point, no distortion).
+    /// principal point, no distortion); `mirror_tta` as in [`Predictor::predict_frame`].
     pub fn predict_image(
         &self,
         image: &Path,
         camera: Option<&Camera>,
         g_prior: [f64; 3],
         int8: bool,
+        mirror_tta: bool,
     ) -> Result<(RgbFrame, Prediction), PredictError> {
         let frame = load_rgb8(image)?;
         let cam = match camera {
@@ -155,8 +189,7 @@ impl Predictor {
                 .map_err(|e| PredictError::Camera(e.to_string()))?,
         };
         let table = self.remap_for(&cam)?;
-        let feats = self.features(&frame, &table)?;
-        let p = predict_features(&self.model, &feats, g_prior, int8)?;
+        let p = self.predict_frame(&frame, &table, g_prior, int8, mirror_tta)?;
         Ok((frame, p))
     }
 }

@@ -16,7 +16,7 @@ use crate::backbone::camera::Camera;
 use crate::backbone::image_input::RgbFrame;
 use crate::labels::gravity_label;
 use crate::panorama::{Panorama, scene_of};
-use crate::predict::{PredictError, Predictor, angle_deg, predict_features};
+use crate::predict::{PredictError, Predictor, angle_deg};
 use crate::render::{RayTable, RenderSettings, render};
 
 /// How the views are drawn.
@@ -32,6 +32,8 @@ pub struct ViewOptions {
     pub height: usize,
     /// Horizontal field of view range, degrees (uniform).
     pub fov_deg: (f64, f64),
+    /// Average each view's answer with the answer on its mirror ([`crate::mirror_tta`]).
+    pub mirror_tta: bool,
 }
 
 impl Default for ViewOptions {
@@ -42,6 +44,7 @@ impl Default for ViewOptions {
             width: 320,
             height: 240,
             fov_deg: (50.0, 90.0),
+            mirror_tta: false,
         }
     }
 }
@@ -60,6 +63,55 @@ pub struct ViewResult {
     pub upright_err_deg: f64,
     /// Angle between the image-only estimate and the true gravity, degrees.
     pub image_err_deg: f64,
+}
+
+/// Which panoramas a view evaluation uses, from a model's `manifest.json` (`data.*_scenes`).
+#[derive(Clone, Debug, PartialEq)]
+pub enum ViewSplit {
+    /// The scenes of one listed split (`val` or `test`).
+    Listed(Vec<String>),
+    /// Scenes in none of the train, val and test lists: never trained on and never used to
+    /// choose or calibrate the model (the probes' "other panoramas").
+    Outside(Vec<String>),
+}
+
+impl ViewSplit {
+    /// The split named `val`, `test` or `outside` of a model's manifest. Training entries
+    /// carry a ` (mirrored)` suffix where mirrored sessions were used; it names the same scene.
+    pub fn from_manifest(manifest: &serde_json::Value, split: &str) -> Result<Self, String> {
+        let listed = |name: &str| -> Result<Vec<String>, String> {
+            let key = format!("/data/{name}_scenes");
+            let list = manifest
+                .pointer(&key)
+                .and_then(|v| v.as_array())
+                .ok_or_else(|| {
+                    format!("manifest.json has no `{key}` (a model from an older trainer)")
+                })?;
+            Ok(list
+                .iter()
+                .filter_map(|s| s.as_str())
+                .map(|s| s.strip_suffix(" (mirrored)").unwrap_or(s).to_string())
+                .collect())
+        };
+        match split {
+            "val" | "test" => Ok(Self::Listed(listed(split)?)),
+            "outside" => {
+                let mut all = listed("train")?;
+                all.extend(listed("val")?);
+                all.extend(listed("test")?);
+                Ok(Self::Outside(all))
+            }
+            other => Err(format!("--split {other}: expected val, test or outside")),
+        }
+    }
+
+    /// Whether the panorama file with this stem (e.g. `pmndrs_city`, `noon_grass_1k`) belongs.
+    pub fn includes(&self, stem: &str) -> bool {
+        match self {
+            Self::Listed(s) => s.contains(&scene_of(stem)),
+            Self::Outside(s) => !s.contains(&scene_of(stem)),
+        }
+    }
 }
 
 /// The random stream of a panorama's views: the first 8 bytes of the SHA-256 of its name.
@@ -98,8 +150,9 @@ pub fn evaluate_panorama(
             height: opts.height,
             data: img.into_raw(),
         };
-        let feats = predictor.features(&frame, &predictor.remap_for(&camera)?)?;
-        let p = predict_features(&predictor.model, &feats, [0.0, 0.0, -1.0], false)?;
+        let table = predictor.remap_for(&camera)?;
+        let p =
+            predictor.predict_frame(&frame, &table, [0.0, 0.0, -1.0], false, opts.mirror_tta)?;
         let g = gravity_label(&r);
         let g = [g.x, g.y, g.z];
         out.push(ViewResult {
@@ -136,5 +189,35 @@ mod tests {
         );
         let below = tilts.iter().filter(|t| **t < 60.0).count() as f64 / tilts.len() as f64;
         assert!((below - 0.25).abs() < 0.015, "{below}");
+    }
+
+    #[test]
+    fn outside_split_is_every_scene_in_no_list() {
+        let m = serde_json::json!({"data": {
+            "train_scenes": ["lebombo (mirrored)", "pmndrs_lab"],
+            "val_scenes": ["noon_grass"],
+            "test_scenes": ["potsdamer_platz"],
+        }});
+        let val = ViewSplit::from_manifest(&m, "val").unwrap();
+        assert!(val.includes("noon_grass_1k") && !val.includes("pmndrs_lab"));
+        let out = ViewSplit::from_manifest(&m, "outside").unwrap();
+        // A mirrored training entry and a registry copy of a test scene are not outside.
+        for inside in [
+            "lebombo_1k",
+            "pmndrs_apartment",
+            "pmndrs_lab",
+            "noon_grass_1k",
+            "pmndrs_city",
+        ] {
+            assert!(!out.includes(inside), "{inside}");
+        }
+        for unseen in ["blender_courtyard", "pmndrs_esplanade", "panolens_golf"] {
+            assert!(out.includes(unseen), "{unseen}");
+        }
+        let e = ViewSplit::from_manifest(&m, "train").unwrap_err();
+        assert!(e.contains("expected val, test or outside"), "{e}");
+        let old = serde_json::json!({"data": {"val_scenes": []}});
+        let e = ViewSplit::from_manifest(&old, "outside").unwrap_err();
+        assert!(e.contains("data/train_scenes"), "{e}");
     }
 }

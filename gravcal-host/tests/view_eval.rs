@@ -32,6 +32,7 @@ fn views_are_seeded_and_scored() {
         width: 96,
         height: 72,
         fov_deg: (60.0, 70.0),
+        mirror_tta: false,
     };
     let a = evaluate_panorama(&predictor, &pano, &opts).unwrap();
     assert_eq!(a.len(), 4);
@@ -51,4 +52,23 @@ fn views_are_seeded_and_scored() {
         assert!((0.0..=180.0).contains(&r.upright_err_deg), "{r:?}");
         assert!((0.0..=180.0).contains(&r.image_err_deg), "{r:?}");
     }
+    // Mirror averaging draws the same views and changes only the image estimate.
+    let tta = ViewOptions {
+        mirror_tta: true,
+        ..opts
+    };
+    let t = evaluate_panorama(&predictor, &pano, &tta).unwrap();
+    assert_eq!(t.len(), a.len());
+    for (x, y) in a.iter().zip(&t) {
+        assert_eq!(
+            (x.view, x.fov_deg, x.upright_err_deg),
+            (y.view, y.fov_deg, y.upright_err_deg)
+        );
+        assert!((0.0..=180.0).contains(&y.image_err_deg), "{y:?}");
+    }
+    assert!(
+        a.iter()
+            .zip(&t)
+            .any(|(x, y)| x.image_err_deg != y.image_err_deg)
+    );
 }

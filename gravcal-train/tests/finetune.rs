@@ -140,6 +140,7 @@ fn short_finetune_writes_a_tail_the_host_runs() {
             &model,
             None,
             false,
+            false,
         )
         .unwrap_err()
         .to_string();

@@ -142,8 +142,8 @@ pub fn run(a: &DemoArgs) -> Result<(), String> {
     }
 
     // 3. The model, every baseline, the report.
-    let (frames, latency) =
-        evaluate(&ds, Split::Test, &model, Some(&backbone), true).map_err(|e| e.to_string())?;
+    let (frames, latency) = evaluate(&ds, Split::Test, &model, Some(&backbone), true, false)
+        .map_err(|e| e.to_string())?;
     let report_dir = a.out.join("report");
     let metrics = write_report(&report_dir, &frames, Some(latency)).map_err(|e| e.to_string())?;
 

@@ -30,6 +30,10 @@ pub struct EvalArgs {
     /// Skip the latency measurement (no backbone needed).
     #[arg(long)]
     pub no_latency: bool,
+    /// Recompute the features from each frame's image and average the model's answers on the
+    /// frame and on its mirror (two backbone passes per frame; `gravcal_host::mirror_tta`).
+    #[arg(long, conflicts_with = "no_latency")]
+    pub mirror_tta: bool,
     #[command(flatten)]
     pub backbone: BackboneArg,
 }
@@ -44,8 +48,15 @@ pub fn run(a: &EvalArgs) -> Result<(), String> {
         let path = resolve_model_backbone(&a.backbone, &model).map_err(|e| e.to_string())?;
         Some(Backbone::load(&path, RuntimeOptions::default()).map_err(|e| e.to_string())?)
     };
-    let (frames, latency) = evaluate(&a.dataset, split, &model, backbone.as_ref(), !a.no_vp)
-        .map_err(|e| e.to_string())?;
+    let (frames, latency) = evaluate(
+        &a.dataset,
+        split,
+        &model,
+        backbone.as_ref(),
+        !a.no_vp,
+        a.mirror_tta,
+    )
+    .map_err(|e| e.to_string())?;
     write_report(&a.out, &frames, Some(latency)).map_err(|e| e.to_string())?;
     let md = std::fs::read_to_string(a.out.join("report.md")).unwrap_or_default();
     println!("{md}");

@@ -7,19 +7,21 @@ use gravcal_host::atomic::write_atomic;
 use gravcal_host::backbone::runtime::{Backbone, RuntimeOptions};
 use gravcal_host::cli_backbone::{BackboneArg, resolve_model_backbone};
 use gravcal_host::model::{Model, default_model_dir};
-use gravcal_host::panorama::{Panorama, list_panoramas, scene_of};
+use gravcal_host::panorama::{Panorama, list_panoramas};
 use gravcal_host::predict::Predictor;
 use gravcal_host::stats::ErrorStats;
-use gravcal_host::view_eval::{ViewOptions, ViewResult, evaluate_panorama};
+use gravcal_host::view_eval::{ViewOptions, ViewResult, ViewSplit, evaluate_panorama};
 
 /// `gravcal eval-views`.
 #[derive(Args, Debug)]
 pub struct EvalViewsArgs {
     /// Folder of equirectangular panoramas; may be repeated. Only those of the model's split
-    /// are used (`manifest.json` → `data.<split>_scenes`).
+    /// are used (`manifest.json` → `data.<split>_scenes`; for `outside`, those of no split).
     #[arg(long, required = true)]
     pub panoramas: Vec<PathBuf>,
-    /// Split of the model whose scenes are used: `val` or `test`.
+    /// Split of the model whose scenes are used: `val`, `test`, or `outside` (panoramas whose
+    /// scene is in none of the model's train, val and test lists: never trained on, never used
+    /// to choose or calibrate the model — the probes' "other panoramas").
     #[arg(long, default_value = "val")]
     pub split: String,
     /// Model folder (default: the shipped `models/default`).
@@ -34,6 +36,10 @@ pub struct EvalViewsArgs {
     /// Per-view CSV (scene, view, fov_deg, upright_err_deg, image_err_deg), written atomically.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Average each view's answer with the model's answer on the mirrored view (two backbone
+    /// passes per view; `gravcal_host::mirror_tta`).
+    #[arg(long)]
+    pub mirror_tta: bool,
     #[command(flatten)]
     pub backbone: BackboneArg,
 }
@@ -50,39 +56,30 @@ fn line(name: &str, r: &[&ViewResult]) -> String {
 pub fn run(a: &EvalViewsArgs) -> Result<(), String> {
     let model = Model::load(&a.model.clone().unwrap_or_else(default_model_dir))
         .map_err(|e| e.to_string())?;
-    let key = match a.split.as_str() {
-        "val" | "test" => format!("/data/{}_scenes", a.split),
-        other => return Err(format!("--split {other}: expected val or test")),
-    };
-    let scenes: Vec<String> = model
-        .manifest
-        .pointer(&key)
-        .and_then(|v| v.as_array())
-        .ok_or_else(|| {
-            format!(
-                "{}: manifest.json has no `{key}` (a model from an older trainer)",
-                model.dir.display()
-            )
-        })?
-        .iter()
-        .filter_map(|s| s.as_str().map(str::to_string))
-        .collect();
+    let split = ViewSplit::from_manifest(&model.manifest, &a.split)
+        .map_err(|e| format!("{}: {e}", model.dir.display()))?;
     let mut files = Vec::new();
     for dir in &a.panoramas {
         for p in list_panoramas(dir).map_err(|e| format!("{}: {e}", dir.display()))? {
             let stem = p.file_stem().and_then(|s| s.to_str()).unwrap_or_default();
-            if scenes.contains(&scene_of(stem)) {
+            if split.includes(stem) {
                 files.push(p);
             }
         }
     }
     if files.is_empty() {
-        return Err(format!(
-            "no panorama of the {} scenes ({}) in {:?}",
-            a.split,
-            scenes.join(", "),
-            a.panoramas
-        ));
+        return Err(match &split {
+            ViewSplit::Outside(_) => format!(
+                "no panorama in {:?} whose scene is outside the model's splits",
+                a.panoramas
+            ),
+            ViewSplit::Listed(scenes) => format!(
+                "no panorama of the {} scenes ({}) in {:?}",
+                a.split,
+                scenes.join(", "),
+                a.panoramas
+            ),
+        });
     }
     let path = resolve_model_backbone(&a.backbone, &model).map_err(|e| e.to_string())?;
     let backbone = Backbone::load(&path, RuntimeOptions::default()).map_err(|e| e.to_string())?;
@@ -90,6 +87,7 @@ pub fn run(a: &EvalViewsArgs) -> Result<(), String> {
     let opts = ViewOptions {
         views: a.views,
         seed: a.seed,
+        mirror_tta: a.mirror_tta,
         ..ViewOptions::default()
     };
     let mut all = Vec::new();
@@ -123,7 +121,12 @@ pub fn run(a: &EvalViewsArgs) -> Result<(), String> {
         .map_err(|e| format!("{}: {e}", out.display()))?;
     }
     println!(
-        "image-only on {} views per panorama at uniformly random orientations (FOV {}-{}°, seed {}), {} scenes of the model's {} split\n",
+        "image-only{} on {} views per panorama at uniformly random orientations (FOV {}-{}°, seed {}), {} scenes of the model's {} split\n",
+        if opts.mirror_tta {
+            " (mirror-averaged)"
+        } else {
+            ""
+        },
         opts.views,
         opts.fov_deg.0,
         opts.fov_deg.1,

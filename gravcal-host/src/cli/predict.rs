@@ -32,6 +32,10 @@ pub struct PredictArgs {
     /// Use the int8 heads (as on the microcontroller).
     #[arg(long)]
     pub int8: bool,
+    /// Average the answer with the model's answer on the mirrored image and prior (two
+    /// backbone passes; about 1° better image-only on unseen scenes, `gravcal_host::mirror_tta`).
+    #[arg(long)]
+    pub mirror_tta: bool,
     /// Write the image with the prior (blue), output (green) and truth (red) arrows; with a
     /// folder input, a folder of overlays.
     #[arg(long)]
@@ -147,7 +151,7 @@ pub fn run(a: &PredictArgs) -> Result<(), String> {
             None => None,
         };
         let (frame, p) = predictor
-            .predict_image(&job.image, camera.as_ref(), job.prior, a.int8)
+            .predict_image(&job.image, camera.as_ref(), job.prior, a.int8, a.mirror_tta)
             .map_err(|e| format!("{}: {e}", job.image.display()))?;
         if let Some(o) = &job.overlay {
             let rgb =
