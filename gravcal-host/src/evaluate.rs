@@ -5,9 +5,9 @@
 //! `g_corr`, image-only = `g_img`, τ), and the VP estimator on the frame's image undistorted by
 //! the same remap as the backbone's input but at 448×448 (LSD needs more pixels than 224),
 //! with the remap's ideal pinhole as its intrinsics. Latency: the remap and the backbone are
-//! timed on the first frames that have an image (single-threaded). With `mirror_tta` the
-//! heads' answers come instead from features recomputed from each frame's image and its mirror
-//! ([`crate::mirror_tta`]; two backbone passes per frame).
+//! timed on the first frames that have an image (single-threaded). With test-time
+//! augmentation the heads' answers come instead from features recomputed from each frame's image
+//! and its transforms ([`crate::test_time_augmentation`]; one backbone pass per transform).
 //!
 //! The gate diagnostics bin the *magnitude* `|r|` of the paper's non-gravity ratio
 //! `r = ‖a‖/g − 1`: its bins (`< 0.05` … `> 0.50`) only make sense for how far the specific
@@ -23,9 +23,9 @@ use crate::backbone::runtime::Backbone;
 use crate::dataset::format::read_camera;
 use crate::dataset::{Dataset, DatasetError, Split};
 use crate::eval_metrics::{FramePrediction, Latency};
-use crate::mirror_tta;
 use crate::model::Model;
 use crate::predict::{PredictError, backbone_features, predict_features};
+use crate::test_time_augmentation::{self, Tta};
 use crate::vp_estimator::{Pinhole, VpSettings, estimate_gravity};
 
 /// Side of the undistorted view the VP estimator sees, px.
@@ -45,8 +45,8 @@ pub enum EvalError {
         /// The cause.
         source: PredictError,
     },
-    /// Mirror test-time augmentation recomputes the features and needs the backbone.
-    #[error("mirror test-time augmentation needs the backbone")]
+    /// Test-time augmentation recomputes the features and needs the backbone.
+    #[error("test-time augmentation needs the backbone")]
     NeedsBackbone,
     /// The split has no frames.
     #[error("{0}: the {1} split has no frames")]
@@ -89,19 +89,19 @@ pub fn vp_for_frame(
 }
 
 /// Every method on every frame of `split`. `backbone`: for the latency figures, and for the
-/// features of `mirror_tta`.
+/// features of test-time augmentation `tta`.
 pub fn evaluate(
     dataset: &Path,
     split: Split,
     model: &Model,
     backbone: Option<&Backbone>,
     with_vp: bool,
-    mirror_tta: bool,
+    tta: Tta,
 ) -> Result<(Vec<FramePrediction>, Latency), EvalError> {
-    let tta_backbone = match (mirror_tta, backbone) {
-        (false, _) => None,
-        (true, Some(b)) => Some(b),
-        (true, None) => return Err(EvalError::NeedsBackbone),
+    let tta_backbone = match (tta, backbone) {
+        (Tta::None, _) => None,
+        (_, Some(b)) => Some(b),
+        (_, None) => return Err(EvalError::NeedsBackbone),
     };
     let data = Dataset::open(dataset, Some(&[split]))?;
     // Only a model on a fine-tuned tail is checked: its heads are meaningless on other
@@ -171,9 +171,10 @@ pub fn evaluate(
             };
             let (p32, p8) = match (tta_backbone, tta_tables.get(r.session.as_str())) {
                 (Some(b), Some(t)) => {
-                    let (f, fm) = mirror_tta_features(b, t, Path::new(&r.image)).map_err(err)?;
-                    let tta = |int8| mirror_tta::predict(model, &f, &fm, r.prior(), int8);
-                    (tta(false).map_err(err)?, tta(true).map_err(err)?)
+                    let mut p = tta_predict(model, b, t, Path::new(&r.image), r.prior(), tta)
+                        .map_err(err)?;
+                    let p8 = p.pop().expect("two answers");
+                    (p.pop().expect("two answers"), p8)
                 }
                 _ => {
                     let f = data.feature(i);
@@ -205,19 +206,24 @@ pub fn evaluate(
     Ok((frames, latency))
 }
 
-/// The backbone's features of a frame's image and of its horizontal mirror.
-fn mirror_tta_features(
+/// The f32 and int8 answers on a frame's image under test-time augmentation.
+fn tta_predict(
+    model: &Model,
     backbone: &Backbone,
     table: &RemapTable,
     image: &Path,
-) -> Result<(Vec<f32>, Vec<f32>), PredictError> {
+    prior: [f64; 3],
+    tta: Tta,
+) -> Result<Vec<crate::predict::Prediction>, PredictError> {
+    let t = table.target();
+    test_time_augmentation::check_input(tta, t.width, t.height)?;
     let frame = load_rgb8(image)?;
-    let mut input = table
+    let input = table
         .apply_to_vec(&frame.data, frame.width, frame.height)
         .map_err(|e| PredictError::Camera(e.to_string()))?;
-    let f = backbone_features(backbone, &input)?;
-    mirror_tta::mirror_planar(&mut input, table.target().width);
-    Ok((f, backbone_features(backbone, &input)?))
+    test_time_augmentation::predict(model, &input, t.width, prior, &[false, true], tta, &|x| {
+        backbone_features(backbone, x)
+    })
 }
 
 /// Mean remap and backbone times, ms, over up to 10 frames with an image and a camera.

@@ -9,6 +9,7 @@ use crate::backbone::image_input::{RgbFrame, load_rgb8};
 use crate::backbone::remap::RemapTable;
 use crate::backbone::runtime::Backbone;
 use crate::model::{Model, ModelError};
+use crate::test_time_augmentation::{self, Tta};
 
 /// Why a prediction failed.
 #[derive(Debug, thiserror::Error)]
@@ -140,35 +141,40 @@ impl Predictor {
         backbone_features(&self.backbone, input)
     }
 
-    /// The whole model on a frame; with `mirror_tta`, averaged with its answer on the
-    /// horizontally mirrored frame and prior ([`crate::mirror_tta`]; two backbone passes).
+    /// The whole model on a frame, under test-time augmentation `tta`
+    /// ([`crate::test_time_augmentation`]; one backbone pass per transform).
     pub fn predict_frame(
         &self,
         frame: &RgbFrame,
         table: &RemapTable,
         g_prior: [f64; 3],
         int8: bool,
-        mirror_tta: bool,
+        tta: Tta,
     ) -> Result<Prediction, PredictError> {
-        let mut input = self.input(frame, table)?;
-        let f = self.run(&input)?;
-        if !mirror_tta {
-            return predict_features(&self.model, &f, g_prior, int8);
-        }
-        crate::mirror_tta::mirror_planar(&mut input, table.target().width);
-        let fm = self.run(&input)?;
-        crate::mirror_tta::predict(&self.model, &f, &fm, g_prior, int8)
+        let t = table.target();
+        test_time_augmentation::check_input(tta, t.width, t.height)?;
+        let input = self.input(frame, table)?;
+        let mut p = test_time_augmentation::predict(
+            &self.model,
+            &input,
+            t.width,
+            g_prior,
+            &[int8],
+            tta,
+            &|x| self.run(x),
+        )?;
+        Ok(p.remove(0))
     }
 
     /// The whole model on an image file. `camera`: `None` for a plain photo (centred
-    /// principal point, no distortion); `mirror_tta` as in [`Predictor::predict_frame`].
+    /// principal point, no distortion); `tta` as in [`Predictor::predict_frame`].
     pub fn predict_image(
         &self,
         image: &Path,
         camera: Option<&Camera>,
         g_prior: [f64; 3],
         int8: bool,
-        mirror_tta: bool,
+        tta: Tta,
     ) -> Result<(RgbFrame, Prediction), PredictError> {
         let frame = load_rgb8(image)?;
         let cam = match camera {
@@ -189,7 +195,7 @@ impl Predictor {
                 .map_err(|e| PredictError::Camera(e.to_string()))?,
         };
         let table = self.remap_for(&cam)?;
-        let p = self.predict_frame(&frame, &table, g_prior, int8, mirror_tta)?;
+        let p = self.predict_frame(&frame, &table, g_prior, int8, tta)?;
         Ok((frame, p))
     }
 }

@@ -18,6 +18,7 @@ use crate::labels::gravity_label;
 use crate::panorama::{Panorama, scene_of};
 use crate::predict::{PredictError, Predictor, angle_deg};
 use crate::render::{RayTable, RenderSettings, render};
+use crate::test_time_augmentation::Tta;
 
 /// How the views are drawn.
 #[derive(Clone, Copy, Debug)]
@@ -32,8 +33,8 @@ pub struct ViewOptions {
     pub height: usize,
     /// Horizontal field of view range, degrees (uniform).
     pub fov_deg: (f64, f64),
-    /// Average each view's answer with the answer on its mirror ([`crate::mirror_tta`]).
-    pub mirror_tta: bool,
+    /// Test-time augmentation of each view ([`crate::test_time_augmentation`]).
+    pub tta: Tta,
 }
 
 impl Default for ViewOptions {
@@ -44,7 +45,7 @@ impl Default for ViewOptions {
             width: 320,
             height: 240,
             fov_deg: (50.0, 90.0),
-            mirror_tta: false,
+            tta: Tta::None,
         }
     }
 }
@@ -151,8 +152,7 @@ pub fn evaluate_panorama(
             data: img.into_raw(),
         };
         let table = predictor.remap_for(&camera)?;
-        let p =
-            predictor.predict_frame(&frame, &table, [0.0, 0.0, -1.0], false, opts.mirror_tta)?;
+        let p = predictor.predict_frame(&frame, &table, [0.0, 0.0, -1.0], false, opts.tta)?;
         let g = gravity_label(&r);
         let g = [g.x, g.y, g.z];
         out.push(ViewResult {

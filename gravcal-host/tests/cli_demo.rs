@@ -183,15 +183,16 @@ fn demo_runs_end_to_end_and_predict_answers() {
         closer * 2 >= answers.len(),
         "only {closer}/12 frames closer"
     );
-    // Mirror test-time augmentation is mirror-equivariant: the horizontally flipped frame with
-    // the mirrored prior gives the mirrored answer (a plain photo: centred principal point).
+    // Test-time augmentation over the square's symmetries is equivariant: the horizontally
+    // flipped frame with the mirrored prior gives the mirrored answer (a plain photo: centred
+    // principal point).
     let flipped = out.path().join("flipped.png");
     image::imageops::flip_horizontal(&image::open(&row.image).unwrap().to_rgb8())
         .save(&flipped)
         .unwrap();
     let tta = |img: &str, gx: f64| -> Vec<[f64; 3]> {
         let p = gravcal()
-            .args(["predict", "--mirror-tta", "--image", img])
+            .args(["predict", "--tta", "d4", "--image", img])
             .arg(format!("--prior={gx},{},{}", row.prior_y, row.prior_z))
             .output()
             .unwrap();
@@ -213,7 +214,7 @@ fn demo_runs_end_to_end_and_predict_answers() {
     let b = tta(flipped.to_str().unwrap(), -row.prior_x);
     for (u, v) in a.iter().zip(&b) {
         let deg = gravcal_host::predict::angle_deg(u, &[-v[0], v[1], v[2]]);
-        println!("mirror TTA: flipped frame's answer, mirrored back, {deg:.4}° from the frame's");
+        println!("D4 TTA: flipped frame's answer, mirrored back, {deg:.4}° from the frame's");
         assert!(
             deg < 0.01,
             "TTA answer vs the mirrored frame's, mirrored back: {deg}°"

@@ -32,7 +32,7 @@ fn views_are_seeded_and_scored() {
         width: 96,
         height: 72,
         fov_deg: (60.0, 70.0),
-        mirror_tta: false,
+        tta: gravcal_host::test_time_augmentation::Tta::None,
     };
     let a = evaluate_panorama(&predictor, &pano, &opts).unwrap();
     assert_eq!(a.len(), 4);
@@ -52,9 +52,9 @@ fn views_are_seeded_and_scored() {
         assert!((0.0..=180.0).contains(&r.upright_err_deg), "{r:?}");
         assert!((0.0..=180.0).contains(&r.image_err_deg), "{r:?}");
     }
-    // Mirror averaging draws the same views and changes only the image estimate.
+    // Test-time augmentation draws the same views and changes only the image estimate.
     let tta = ViewOptions {
-        mirror_tta: true,
+        tta: gravcal_host::test_time_augmentation::Tta::D4,
         ..opts
     };
     let t = evaluate_panorama(&predictor, &pano, &tta).unwrap();

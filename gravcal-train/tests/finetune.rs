@@ -140,7 +140,7 @@ fn short_finetune_writes_a_tail_the_host_runs() {
             &model,
             None,
             false,
-            false,
+            gravcal_host::test_time_augmentation::Tta::None,
         )
         .unwrap_err()
         .to_string();

@@ -22,6 +22,7 @@ use gravcal_host::predict::predict_features;
 use gravcal_host::recording::{Format, PoseFrame};
 use gravcal_host::recording_sim::{MotionPreset, RecordingSpec, simulate_recording};
 use gravcal_host::report::write_report;
+use gravcal_host::test_time_augmentation::Tta;
 use gravcal_nostd::mahony::MahonySettings;
 
 /// `gravcal demo`.
@@ -142,7 +143,7 @@ pub fn run(a: &DemoArgs) -> Result<(), String> {
     }
 
     // 3. The model, every baseline, the report.
-    let (frames, latency) = evaluate(&ds, Split::Test, &model, Some(&backbone), true, false)
+    let (frames, latency) = evaluate(&ds, Split::Test, &model, Some(&backbone), true, Tta::None)
         .map_err(|e| e.to_string())?;
     let report_dir = a.out.join("report");
     let metrics = write_report(&report_dir, &frames, Some(latency)).map_err(|e| e.to_string())?;

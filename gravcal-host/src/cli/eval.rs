@@ -8,6 +8,7 @@ use gravcal_host::dataset::Split;
 use gravcal_host::evaluate::evaluate;
 use gravcal_host::model::{Model, default_model_dir};
 use gravcal_host::report::write_report;
+use gravcal_host::test_time_augmentation::Tta;
 
 /// `gravcal eval`.
 #[derive(Args, Debug)]
@@ -30,10 +31,11 @@ pub struct EvalArgs {
     /// Skip the latency measurement (no backbone needed).
     #[arg(long)]
     pub no_latency: bool,
-    /// Recompute the features from each frame's image and average the model's answers on the
-    /// frame and on its mirror (two backbone passes per frame; `gravcal_host::mirror_tta`).
-    #[arg(long, conflicts_with = "no_latency")]
-    pub mirror_tta: bool,
+    /// Test-time augmentation: recompute the features from each frame's image and average the
+    /// model's answers on it mirrored and/or turned by quarter turns
+    /// (`gravcal_host::test_time_augmentation`; 1, 2, 4 or 8 backbone passes per frame).
+    #[arg(long, value_enum, default_value = "none")]
+    pub tta: Tta,
     #[command(flatten)]
     pub backbone: BackboneArg,
 }
@@ -42,6 +44,9 @@ pub fn run(a: &EvalArgs) -> Result<(), String> {
     let split: Split = a.split.parse()?;
     let model = Model::load(&a.model.clone().unwrap_or_else(default_model_dir))
         .map_err(|e| e.to_string())?;
+    if a.no_latency && a.tta != Tta::None {
+        return Err("--tta needs the backbone: drop --no-latency".into());
+    }
     let backbone = if a.no_latency {
         None
     } else {
@@ -54,7 +59,7 @@ pub fn run(a: &EvalArgs) -> Result<(), String> {
         &model,
         backbone.as_ref(),
         !a.no_vp,
-        a.mirror_tta,
+        a.tta,
     )
     .map_err(|e| e.to_string())?;
     write_report(&a.out, &frames, Some(latency)).map_err(|e| e.to_string())?;

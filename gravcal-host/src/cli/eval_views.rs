@@ -10,6 +10,7 @@ use gravcal_host::model::{Model, default_model_dir};
 use gravcal_host::panorama::{Panorama, list_panoramas};
 use gravcal_host::predict::Predictor;
 use gravcal_host::stats::ErrorStats;
+use gravcal_host::test_time_augmentation::Tta;
 use gravcal_host::view_eval::{ViewOptions, ViewResult, ViewSplit, evaluate_panorama};
 
 /// `gravcal eval-views`.
@@ -36,10 +37,10 @@ pub struct EvalViewsArgs {
     /// Per-view CSV (scene, view, fov_deg, upright_err_deg, image_err_deg), written atomically.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Average each view's answer with the model's answer on the mirrored view (two backbone
-    /// passes per view; `gravcal_host::mirror_tta`).
-    #[arg(long)]
-    pub mirror_tta: bool,
+    /// Test-time augmentation: average the answers on the view mirrored and/or turned by
+    /// quarter turns (`gravcal_host::test_time_augmentation`; 1, 2, 4 or 8 backbone passes).
+    #[arg(long, value_enum, default_value = "none")]
+    pub tta: Tta,
     #[command(flatten)]
     pub backbone: BackboneArg,
 }
@@ -87,7 +88,7 @@ pub fn run(a: &EvalViewsArgs) -> Result<(), String> {
     let opts = ViewOptions {
         views: a.views,
         seed: a.seed,
-        mirror_tta: a.mirror_tta,
+        tta: a.tta,
         ..ViewOptions::default()
     };
     let mut all = Vec::new();
@@ -122,10 +123,9 @@ pub fn run(a: &EvalViewsArgs) -> Result<(), String> {
     }
     println!(
         "image-only{} on {} views per panorama at uniformly random orientations (FOV {}-{}°, seed {}), {} scenes of the model's {} split\n",
-        if opts.mirror_tta {
-            " (mirror-averaged)"
-        } else {
-            ""
+        match opts.tta {
+            Tta::None => String::new(),
+            t => format!(" (test-time augmentation {t:?})"),
         },
         opts.views,
         opts.fov_deg.0,

@@ -7,6 +7,7 @@ use gravcal_host::cli_backbone::{BackboneArg, resolve_model_backbone};
 use gravcal_host::model::{Model, default_model_dir};
 use gravcal_host::overlay::write_overlay;
 use gravcal_host::predict::{Predictor, angle_deg, parse_camera, parse_vec3};
+use gravcal_host::test_time_augmentation::Tta;
 use serde::Serialize;
 
 /// `gravcal predict`.
@@ -32,10 +33,11 @@ pub struct PredictArgs {
     /// Use the int8 heads (as on the microcontroller).
     #[arg(long)]
     pub int8: bool,
-    /// Average the answer with the model's answer on the mirrored image and prior (two
-    /// backbone passes; about 1° better image-only on unseen scenes, `gravcal_host::mirror_tta`).
-    #[arg(long)]
-    pub mirror_tta: bool,
+    /// Test-time augmentation: average the answers on the image mirrored and/or turned by
+    /// quarter turns, with the prior transformed alike (`gravcal_host::test_time_augmentation`;
+    /// 1, 2, 4 or 8 backbone passes).
+    #[arg(long, value_enum, default_value = "none")]
+    pub tta: Tta,
     /// Write the image with the prior (blue), output (green) and truth (red) arrows; with a
     /// folder input, a folder of overlays.
     #[arg(long)]
@@ -151,7 +153,7 @@ pub fn run(a: &PredictArgs) -> Result<(), String> {
             None => None,
         };
         let (frame, p) = predictor
-            .predict_image(&job.image, camera.as_ref(), job.prior, a.int8, a.mirror_tta)
+            .predict_image(&job.image, camera.as_ref(), job.prior, a.int8, a.tta)
             .map_err(|e| format!("{}: {e}", job.image.display()))?;
         if let Some(o) = &job.overlay {
             let rgb =
