@@ -53,6 +53,9 @@ pub struct FramePrediction {
     pub fused_int8: Option<[f64; 3]>,
     /// The VP estimator.
     pub vp: Option<[f64; 3]>,
+    /// Under test-time augmentation: the image estimates' spread, degrees
+    /// ([`crate::predict::Prediction::img_spread_deg`]).
+    pub img_spread_deg: Option<f64>,
 }
 
 impl FramePrediction {
@@ -79,6 +82,7 @@ impl FramePrediction {
             corr: None,
             fused_int8: None,
             vp: None,
+            img_spread_deg: None,
         }
     }
 }
@@ -383,6 +387,9 @@ pub struct Metrics {
     /// Spearman rank correlation of τ with the prior error; `None` with fewer than two frames
     /// with τ or when either has no spread.
     pub spearman_tau_prior_error: Option<f64>,
+    /// Spearman rank correlation of the test-time augmentation spread with the image-only
+    /// error; `None` without test-time augmentation.
+    pub spearman_img_spread_img_error: Option<f64>,
     /// int8 vs f32 fused output.
     pub int8_vs_f32_deg: Int8VsF32,
     /// Latency, if measured.
@@ -581,6 +588,10 @@ impl Metrics {
             .iter()
             .filter_map(|f| f.tau.map(|t| (t, f.prior_err_deg)))
             .unzip();
+        let (spreads, img_errs): (Vec<f64>, Vec<f64>) = frames
+            .iter()
+            .filter_map(|f| Some((f.img_spread_deg?, angle_deg(&f.img?, &f.gt))))
+            .unzip();
         let mut diffs: Vec<f64> = frames
             .iter()
             .filter_map(|f| Some(angle_deg(&f.fused_int8?, &f.fused?)))
@@ -601,6 +612,7 @@ impl Metrics {
             gate_by_nongravity_ratio,
             fused_vs_prior_by_prior_error: fused_vs_prior_bins(frames),
             spearman_tau_prior_error: spearman(&taus, &prior_errs),
+            spearman_img_spread_img_error: spearman(&spreads, &img_errs),
             int8_vs_f32_deg,
             latency_ms: Latency::default(),
         })

@@ -196,6 +196,7 @@ pub fn evaluate(
             fp.img = Some(p32.g_img);
             fp.corr = Some(p32.g_corr);
             fp.fused_int8 = Some(p8.g_fused);
+            fp.img_spread_deg = p32.img_spread_deg;
             fp.vp = tables
                 .get(r.session.as_str())
                 .and_then(|t| vp_for_frame(Path::new(&r.image), t, &vp_settings, i as u64));

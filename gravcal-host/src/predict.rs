@@ -55,6 +55,12 @@ pub struct Prediction {
     pub g_prior: [f64; 3],
     /// Angle between prior and output, degrees.
     pub prior_to_output_deg: f64,
+    /// Under test-time augmentation: the mean angle of the transformed image estimates to
+    /// their average, degrees — how much the image branch disagrees with itself (on the shipped
+    /// model's validation frames Spearman 0.50 with its error under `mirror`, 0.46 under `d4`).
+    /// `None` otherwise.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub img_spread_deg: Option<f64>,
 }
 
 /// Angle between two vectors, degrees (atan2 form).
@@ -87,6 +93,7 @@ pub fn predict_features(
         delta_y_deg: (f.delta_y_rad as f64).to_degrees(),
         g_prior: prior,
         prior_to_output_deg: angle_deg(&prior, &g_fused),
+        img_spread_deg: None,
     })
 }
 

@@ -14,7 +14,7 @@ use crate::eval_metrics::{
 use crate::figures::{FigureError, encode_png, tau_vs_prior_error_chart, tilt_bin_chart};
 
 /// Header of `predictions.csv`.
-pub const PREDICTIONS_HEADER: [&str; 27] = [
+pub const PREDICTIONS_HEADER: [&str; 28] = [
     "frame_id",
     "session",
     "tilt_deg",
@@ -42,6 +42,7 @@ pub const PREDICTIONS_HEADER: [&str; 27] = [
     "vp_x",
     "vp_y",
     "vp_z",
+    "img_spread_deg",
 ];
 
 /// File names inside the report directory.
@@ -151,6 +152,7 @@ pub fn write_predictions_csv<W: io::Write>(w: W, frames: &[FramePrediction]) -> 
         ] {
             row.extend((0..3).map(|k| opt(v.map(|v| v[k]))));
         }
+        row.push(opt(f.img_spread_deg));
         csv.write_record(&row)?;
     }
     csv.flush()
@@ -275,6 +277,14 @@ pub fn render_markdown(m: &Metrics, frames: &[FramePrediction]) -> String {
         cell(m.spearman_tau_prior_error, 3),
         n_tau
     );
+    if let Some(rho) = m.spearman_img_spread_img_error {
+        let n = frames.iter().filter(|f| f.img_spread_deg.is_some()).count();
+        let _ = writeln!(
+            out,
+            "Spearman rank correlation of the image estimates' test-time augmentation spread \
+             with the image-only error: {rho:.3} ({n} frames).\n"
+        );
+    }
     let q = &m.int8_vs_f32_deg;
     let _ = writeln!(out, "## int8 vs f32 heads\n");
     let _ = writeln!(
@@ -399,6 +409,37 @@ mod tests {
             .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
             .collect();
         assert_eq!(names.len(), 5, "{names:?}");
+    }
+
+    #[test]
+    fn the_tta_spread_is_written_and_ranked_against_the_image_error() {
+        let mut frames = tiny_set();
+        assert!(!render_markdown(&Metrics::compute(&frames).unwrap(), &frames).contains("spread"));
+        // Spreads in the order of the frames' image-only errors: ρ = 1 over those with both.
+        let mut by_err: Vec<(f64, usize)> = frames
+            .iter()
+            .enumerate()
+            .filter_map(|(i, f)| Some((crate::predict::angle_deg(&f.img?, &f.gt), i)))
+            .collect();
+        by_err.sort_by(|a, b| a.0.total_cmp(&b.0));
+        for (rank, (_, i)) in by_err.iter().enumerate() {
+            frames[*i].img_spread_deg = Some(1.0 + rank as f64);
+        }
+        let m = Metrics::compute(&frames).unwrap();
+        assert_eq!(m.spearman_img_spread_img_error, Some(1.0));
+        let md = render_markdown(&m, &frames);
+        assert!(
+            md.contains("test-time augmentation spread with the image-only error: 1.000"),
+            "{md}"
+        );
+        let mut csv = Vec::new();
+        write_predictions_csv(&mut csv, &frames).unwrap();
+        let text = String::from_utf8(csv).unwrap();
+        let first = text.lines().nth(1).unwrap();
+        assert!(
+            first.ends_with(&format!(",{}", frames[0].img_spread_deg.unwrap())),
+            "{first}"
+        );
     }
 
     #[test]

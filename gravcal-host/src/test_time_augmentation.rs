@@ -172,12 +172,9 @@ pub fn average(g_prior: [f64; 3], elements: &[Symmetry], answers: &[Prediction])
         .copied()
         .filter(|(e, _)| e.quarter_turns == 0)
         .collect();
-    let g_img = mean_dir(
-        &pairs
-            .iter()
-            .map(|(e, p)| e.back(p.g_img))
-            .collect::<Vec<_>>(),
-    );
+    let imgs: Vec<[f64; 3]> = pairs.iter().map(|(e, p)| e.back(p.g_img)).collect();
+    let g_img = mean_dir(&imgs);
+    let spread = imgs.iter().map(|g| angle_deg(g, &g_img)).sum::<f64>() / imgs.len() as f64;
     let g_corr = mean_dir(
         &unturned
             .iter()
@@ -210,6 +207,7 @@ pub fn average(g_prior: [f64; 3], elements: &[Symmetry], answers: &[Prediction])
         delta_y_deg: dy,
         g_prior: prior,
         prior_to_output_deg: angle_deg(&prior, &g_fused),
+        img_spread_deg: (elements.len() > 1).then_some(spread),
     }
 }
 
@@ -278,6 +276,7 @@ mod tests {
             delta_y_deg: dy,
             g_prior,
             prior_to_output_deg: angle_deg(&g_prior, &g_fused),
+            img_spread_deg: None,
         }
     }
 
@@ -353,6 +352,7 @@ mod tests {
         let a = average(prior, &elements, &answers);
         let p = &answers[0];
         assert!(close(a.g_fused, p.g_fused) && close(a.g_img, g) && close(a.g_corr, c));
+        assert!(a.img_spread_deg.unwrap() < 1e-6, "{a:?}");
         assert!((a.delta_y_deg + 1.5).abs() < 1e-12 && (a.delta_x_deg - 2.0).abs() < 1e-12);
         // Mirror pair, roles swapped (the mirrored frame first): the mirrored average.
         let m = Tta::Mirror.elements();
@@ -370,10 +370,16 @@ mod tests {
             -2.0,
             0.5,
         );
+        let theta = angle_deg(&p.g_img, &mirror_x(q.g_img));
         let a = average(prior, &m, &[p.clone(), q.clone()]);
         let b = average(prior, &m, &[q, p]);
         assert!(close(mirror_x(a.g_fused), b.g_fused), "{a:?} {b:?}");
         assert!((a.tau - b.tau).abs() < 1e-12 && (a.delta_y_deg + b.delta_y_deg).abs() < 1e-12);
+        // Two estimates at angle θ: each is θ/2 from their mean.
+        assert!(
+            (a.img_spread_deg.unwrap() - theta / 2.0).abs() < 1e-9,
+            "{a:?}"
+        );
     }
 
     #[test]
