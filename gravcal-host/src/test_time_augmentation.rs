@@ -195,19 +195,32 @@ pub fn average(g_prior: [f64; 3], elements: &[Symmetry], answers: &[Prediction])
         })
         .sum::<f64>()
         / n;
+    let prior = normalize(g_prior).unwrap_or(answers[0].g_prior);
+    let spread = (elements.len() > 1).then_some(spread);
+    fused(prior, g_img, g_corr, tau, [dx, dy], spread)
+}
+
+/// A prediction from its parts, `g_fused` by the fusion's rule.
+fn fused(
+    g_prior: [f64; 3],
+    g_img: [f64; 3],
+    g_corr: [f64; 3],
+    tau: f64,
+    delta_deg: [f64; 2],
+    img_spread_deg: Option<f64>,
+) -> Prediction {
     let blend = [0, 1, 2].map(|i| tau * g_img[i] + (1.0 - tau) * g_corr[i]);
     let g_fused = normalize(blend).unwrap_or(g_corr);
-    let prior = normalize(g_prior).unwrap_or(answers[0].g_prior);
     Prediction {
         g_fused,
         tau,
         g_corr,
         g_img,
-        delta_x_deg: dx,
-        delta_y_deg: dy,
-        g_prior: prior,
-        prior_to_output_deg: angle_deg(&prior, &g_fused),
-        img_spread_deg: (elements.len() > 1).then_some(spread),
+        delta_x_deg: delta_deg[0],
+        delta_y_deg: delta_deg[1],
+        g_prior,
+        prior_to_output_deg: angle_deg(&g_prior, &g_fused),
+        img_spread_deg,
     }
 }
 
@@ -264,20 +277,7 @@ mod tests {
     use super::*;
 
     fn pred(g_img: [f64; 3], g_corr: [f64; 3], tau: f64, dx: f64, dy: f64) -> Prediction {
-        let g_prior = [0.0, 0.0, -1.0];
-        let g_fused =
-            normalize([0, 1, 2].map(|i| tau * g_img[i] + (1.0 - tau) * g_corr[i])).unwrap();
-        Prediction {
-            g_fused,
-            tau,
-            g_corr,
-            g_img,
-            delta_x_deg: dx,
-            delta_y_deg: dy,
-            g_prior,
-            prior_to_output_deg: angle_deg(&g_prior, &g_fused),
-            img_spread_deg: None,
-        }
+        fused([0.0, 0.0, -1.0], g_img, g_corr, tau, [dx, dy], None)
     }
 
     fn close(a: [f64; 3], b: [f64; 3]) -> bool {
