@@ -24,6 +24,7 @@
 //! | [`recording_sim`] | simulated Stray / EuRoC recordings rendered from real panoramas |
 //! | [`model`] | a trained model folder: heads in f32 and int8 behind the backbone |
 //! | [`predict`] | image + prior → corrected gravity (remap, backbone, heads, fusion) |
+//! | [`test_time_augmentation`] | the model averaged over the mirrored and quarter-turned input (`--tta`), and the image estimates' spread |
 //! | [`overlay`] | gravity arrows on a frame (prior, output, truth) |
 //! | [`dataset`] | datasets: frames, labels, priors and cached features; split by session |
 //! | [`view_eval`] | the image branch on views at uniformly random orientations (the probes' protocol) |
