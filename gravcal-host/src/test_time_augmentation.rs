@@ -166,6 +166,10 @@ fn mean_dir(vs: &[[f64; 3]]) -> [f64; 3] {
 /// be the identity. `g_img` is averaged over every element; the prior's side — `g_corr`, `τ`,
 /// `δ` — over the un-turned ones only.
 pub fn average(g_prior: [f64; 3], elements: &[Symmetry], answers: &[Prediction]) -> Prediction {
+    if let [only] = answers {
+        // The identity alone: the model's own answer, bit for bit.
+        return only.clone();
+    }
     let pairs: Vec<(&Symmetry, &Prediction)> = elements.iter().zip(answers).collect();
     let unturned: Vec<(&Symmetry, &Prediction)> = pairs
         .iter()
@@ -380,6 +384,23 @@ mod tests {
             (a.img_spread_deg.unwrap() - theta / 2.0).abs() < 1e-9,
             "{a:?}"
         );
+    }
+
+    #[test]
+    fn no_augmentation_is_the_answer_itself() {
+        let p = pred(
+            normalize([0.5, 0.1, -0.8]).unwrap(),
+            [0.0, 0.0, -1.0],
+            0.2,
+            1.0,
+            3.0,
+        );
+        let a = average(
+            [0.0, 0.0, -2.0],
+            &Tta::None.elements(),
+            std::slice::from_ref(&p),
+        );
+        assert_eq!(a, p);
     }
 
     #[test]
