@@ -284,6 +284,16 @@ mod tests {
         fused([0.0, 0.0, -1.0], g_img, g_corr, tau, [dx, dy], None)
     }
 
+    fn sample() -> Prediction {
+        pred(
+            normalize([0.5, 0.1, -0.8]).unwrap(),
+            [0.0, 0.0, -1.0],
+            0.2,
+            1.0,
+            3.0,
+        )
+    }
+
     fn close(a: [f64; 3], b: [f64; 3]) -> bool {
         (0..3).all(|i| (a[i] - b[i]).abs() < 1e-12)
     }
@@ -360,13 +370,7 @@ mod tests {
         assert!((a.delta_y_deg + 1.5).abs() < 1e-12 && (a.delta_x_deg - 2.0).abs() < 1e-12);
         // Mirror pair, roles swapped (the mirrored frame first): the mirrored average.
         let m = Tta::Mirror.elements();
-        let p = pred(
-            normalize([0.5, 0.1, -0.8]).unwrap(),
-            [0.0, 0.0, -1.0],
-            0.2,
-            1.0,
-            3.0,
-        );
+        let p = sample();
         let q = pred(
             normalize([-0.2, 0.3, -0.9]).unwrap(),
             [0.0, 0.6, -0.8],
@@ -388,13 +392,7 @@ mod tests {
 
     #[test]
     fn no_augmentation_is_the_answer_itself() {
-        let p = pred(
-            normalize([0.5, 0.1, -0.8]).unwrap(),
-            [0.0, 0.0, -1.0],
-            0.2,
-            1.0,
-            3.0,
-        );
+        let p = sample();
         let a = average(
             [0.0, 0.0, -2.0],
             &Tta::None.elements(),
