@@ -24,8 +24,8 @@ use crate::dataset::format::read_camera;
 use crate::dataset::{Dataset, DatasetError, Split};
 use crate::eval_metrics::{FramePrediction, Latency};
 use crate::model::Model;
-use crate::predict::{PredictError, backbone_features, predict_features};
-use crate::test_time_augmentation::{self, Tta};
+use crate::predict::{PredictError, predict_features, predict_frame_with};
+use crate::test_time_augmentation::Tta;
 use crate::vp_estimator::{Pinhole, VpSettings, estimate_gravity};
 
 /// Side of the undistorted view the VP estimator sees, px.
@@ -216,15 +216,8 @@ fn tta_predict(
     prior: [f64; 3],
     tta: Tta,
 ) -> Result<Vec<crate::predict::Prediction>, PredictError> {
-    let t = table.target();
-    test_time_augmentation::check_input(tta, t.width, t.height)?;
     let frame = load_rgb8(image)?;
-    let input = table
-        .apply_to_vec(&frame.data, frame.width, frame.height)
-        .map_err(|e| PredictError::Camera(e.to_string()))?;
-    test_time_augmentation::predict(model, &input, t.width, prior, &[false, true], tta, &|x| {
-        backbone_features(backbone, x)
-    })
+    predict_frame_with(model, backbone, &frame, table, prior, &[false, true], tta)
 }
 
 /// Mean remap and backbone times, ms, over up to 10 frames with an image and a camera.

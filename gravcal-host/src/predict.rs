@@ -106,6 +106,32 @@ pub fn backbone_features(backbone: &Backbone, input: &[f32]) -> Result<Vec<f32>,
         .ok_or_else(|| PredictError::Camera("backbone gave no output".into()))
 }
 
+/// A frame remapped to the backbone's normalized planar input.
+fn remap_input(frame: &RgbFrame, table: &RemapTable) -> Result<Vec<f32>, PredictError> {
+    table
+        .apply_to_vec(&frame.data, frame.width, frame.height)
+        .map_err(|e| PredictError::Camera(e.to_string()))
+}
+
+/// The model's answers on a frame under test-time augmentation `tta`, one per entry of `int8`
+/// (f32 or int8 heads; the backbone passes are shared).
+pub fn predict_frame_with(
+    model: &Model,
+    backbone: &Backbone,
+    frame: &RgbFrame,
+    table: &RemapTable,
+    g_prior: [f64; 3],
+    int8: &[bool],
+    tta: Tta,
+) -> Result<Vec<Prediction>, PredictError> {
+    let t = table.target();
+    test_time_augmentation::check_input(tta, t.width, t.height)?;
+    let input = remap_input(frame, table)?;
+    test_time_augmentation::predict(model, &input, t.width, g_prior, int8, tta, &|x| {
+        backbone_features(backbone, x)
+    })
+}
+
 /// Backbone and model together.
 pub struct Predictor {
     /// The backbone.
@@ -134,18 +160,7 @@ impl Predictor {
 
     /// Backbone features of a frame.
     pub fn features(&self, frame: &RgbFrame, table: &RemapTable) -> Result<Vec<f32>, PredictError> {
-        let input = self.input(frame, table)?;
-        self.run(&input)
-    }
-
-    fn input(&self, frame: &RgbFrame, table: &RemapTable) -> Result<Vec<f32>, PredictError> {
-        table
-            .apply_to_vec(&frame.data, frame.width, frame.height)
-            .map_err(|e| PredictError::Camera(e.to_string()))
-    }
-
-    fn run(&self, input: &[f32]) -> Result<Vec<f32>, PredictError> {
-        backbone_features(&self.backbone, input)
+        backbone_features(&self.backbone, &remap_input(frame, table)?)
     }
 
     /// The whole model on a frame, under test-time augmentation `tta`
@@ -158,17 +173,14 @@ impl Predictor {
         int8: bool,
         tta: Tta,
     ) -> Result<Prediction, PredictError> {
-        let t = table.target();
-        test_time_augmentation::check_input(tta, t.width, t.height)?;
-        let input = self.input(frame, table)?;
-        let mut p = test_time_augmentation::predict(
+        let mut p = predict_frame_with(
             &self.model,
-            &input,
-            t.width,
+            &self.backbone,
+            frame,
+            table,
             g_prior,
             &[int8],
             tta,
-            &|x| self.run(x),
         )?;
         Ok(p.remove(0))
     }
