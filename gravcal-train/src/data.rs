@@ -242,9 +242,12 @@ impl Standardization {
         }
     }
 
-    /// Applies in place.
+    /// Applies in place (nothing to do for an empty split, whose width may be unset).
     pub fn apply(&self, frames: &mut Frames) {
         let c = frames.c;
+        if c == 0 || frames.features.is_empty() {
+            return;
+        }
         for row in frames.features.chunks_exact_mut(c) {
             for ((v, m), s) in row.iter_mut().zip(&self.mean).zip(&self.std) {
                 *v = (*v - m) / s;

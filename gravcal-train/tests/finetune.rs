@@ -195,3 +195,37 @@ fn short_finetune_writes_a_tail_the_host_runs() {
         "{e}"
     );
 }
+
+#[test]
+fn a_tail_dataset_without_a_test_split_trains() {
+    // Every scene in train or val (a model meant to be judged on other data): the empty test
+    // split has no pooled width, and standardizing it must not fail.
+    let Some(_net) = lite0() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    gravcal_train::synthetic::make_dataset_shaped(&data, 5, 8, "block_14", &[192, 7, 7], 3)
+        .unwrap();
+    let index = data.join("index.csv");
+    let text = std::fs::read_to_string(&index).unwrap();
+    assert!(text.contains(",test,"), "the fixture has a test split");
+    std::fs::write(&index, text.replace(",test,", ",train,")).unwrap();
+    let m = run(&RunArgs {
+        dataset: data.clone(),
+        out: dir.path().join("model"),
+        init: None,
+        config: TrainConfig {
+            epochs: 1,
+            batch: 8,
+            lr_heads: 1e-3,
+            lr_backbone: 1e-3,
+            seed: 4,
+            ..TrainConfig::default()
+        },
+        calibration_frames: usize::MAX,
+        command_line: "test".into(),
+        echo: false,
+    })
+    .unwrap();
+    assert_eq!(m.data.test_frames, 0);
+    assert!(m.data.train_frames > 0 && m.data.val_frames > 0);
+}
