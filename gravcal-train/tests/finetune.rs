@@ -77,13 +77,19 @@ fn burn_tail_matches_the_reference_forward_and_copies_back() {
     );
 }
 
-#[test]
-fn short_finetune_writes_a_tail_the_host_runs() {
-    let Some(net) = lite0() else { return };
+/// A temporary folder with a small synthetic dataset of block-14 activations in `data/`.
+fn block14_dataset() -> (tempfile::TempDir, std::path::PathBuf) {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
     gravcal_train::synthetic::make_dataset_shaped(&data, 5, 8, "block_14", &[192, 7, 7], 3)
         .unwrap();
+    (dir, data)
+}
+
+#[test]
+fn short_finetune_writes_a_tail_the_host_runs() {
+    let Some(net) = lite0() else { return };
+    let (dir, data) = block14_dataset();
     for neck in [None, Some(4)] {
         let out = dir.path().join(format!("model-{neck:?}"));
         let args = RunArgs {
@@ -201,10 +207,7 @@ fn a_tail_dataset_without_a_test_split_trains() {
     // Every scene in train or val (a model meant to be judged on other data): the empty test
     // split has no pooled width, and standardizing it must not fail.
     let Some(_net) = lite0() else { return };
-    let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("data");
-    gravcal_train::synthetic::make_dataset_shaped(&data, 5, 8, "block_14", &[192, 7, 7], 3)
-        .unwrap();
+    let (dir, data) = block14_dataset();
     let index = data.join("index.csv");
     let text = std::fs::read_to_string(&index).unwrap();
     assert!(text.contains(",test,"), "the fixture has a test split");
