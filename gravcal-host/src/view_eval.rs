@@ -115,6 +115,19 @@ impl ViewSplit {
     }
 }
 
+/// The scenes of some view results, each once, in the order of their first view. Several
+/// panorama files can be one scene (the registry's `blender_sunrise` and `pmndrs_sunrise` are
+/// both `spruit_sunrise`), and they need not be adjacent in file order.
+pub fn scenes_in_order(results: &[ViewResult]) -> Vec<&str> {
+    let mut names: Vec<&str> = Vec::new();
+    for r in results {
+        if !names.contains(&r.scene.as_str()) {
+            names.push(&r.scene);
+        }
+    }
+    names
+}
+
 /// The random stream of a panorama's views: the first 8 bytes of the SHA-256 of its name.
 fn stream_of(name: &str) -> u64 {
     use sha2::{Digest, Sha256};
@@ -169,6 +182,28 @@ pub fn evaluate_panorama(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn scenes_in_order_lists_a_scene_of_two_files_once() {
+        let v = |scene: &str| ViewResult {
+            scene: scene.into(),
+            view: 0,
+            fov_deg: 60.0,
+            upright_err_deg: 0.0,
+            image_err_deg: 0.0,
+        };
+        let results = [
+            v("spruit_sunrise"),
+            v("pmndrs_lab"),
+            v("spruit_sunrise"),
+            v("pmndrs_sky"),
+        ];
+        assert_eq!(
+            scenes_in_order(&results),
+            ["spruit_sunrise", "pmndrs_lab", "pmndrs_sky"]
+        );
+        assert!(scenes_in_order(&[]).is_empty());
+    }
 
     #[test]
     fn random_views_tilt_like_uniform_orientations() {

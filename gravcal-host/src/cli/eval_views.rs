@@ -11,7 +11,9 @@ use gravcal_host::panorama::{Panorama, list_panoramas};
 use gravcal_host::predict::Predictor;
 use gravcal_host::stats::ErrorStats;
 use gravcal_host::test_time_augmentation::Tta;
-use gravcal_host::view_eval::{ViewOptions, ViewResult, ViewSplit, evaluate_panorama};
+use gravcal_host::view_eval::{
+    ViewOptions, ViewResult, ViewSplit, evaluate_panorama, scenes_in_order,
+};
 
 /// `gravcal eval-views`.
 #[derive(Args, Debug)]
@@ -122,7 +124,7 @@ pub fn run(a: &EvalViewsArgs) -> Result<(), String> {
         .map_err(|e| format!("{}: {e}", out.display()))?;
     }
     println!(
-        "image-only{} on {} views per panorama at uniformly random orientations (FOV {}-{}°, seed {}), {} scenes of the model's {} split\n",
+        "image-only{} on {} views per panorama at uniformly random orientations (FOV {}-{}°, seed {}), {} panoramas ({} scenes) of the model's {} split\n",
         match opts.tta {
             Tta::None => String::new(),
             t => format!(" (test-time augmentation {t:?})"),
@@ -132,16 +134,15 @@ pub fn run(a: &EvalViewsArgs) -> Result<(), String> {
         opts.fov_deg.1,
         opts.seed,
         files.len(),
+        scenes_in_order(&all).len(),
         a.split
     );
     println!(
         "| scene | views | image-only mean / median / P90 ° | assume upright mean / median ° |"
     );
     println!("|---|---:|---:|---:|");
-    let mut names: Vec<&String> = all.iter().map(|r| &r.scene).collect();
-    names.dedup();
-    for name in names {
-        let r: Vec<&ViewResult> = all.iter().filter(|v| &v.scene == name).collect();
+    for name in scenes_in_order(&all) {
+        let r: Vec<&ViewResult> = all.iter().filter(|v| v.scene == name).collect();
         println!("{}", line(name, &r));
     }
     println!("{}", line("**all**", &all.iter().collect::<Vec<_>>()));
