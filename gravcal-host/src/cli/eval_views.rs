@@ -123,6 +123,7 @@ pub fn run(a: &EvalViewsArgs) -> Result<(), String> {
         })
         .map_err(|e| format!("{}: {e}", out.display()))?;
     }
+    let scenes = scenes_in_order(&all);
     println!(
         "image-only{} on {} views per panorama at uniformly random orientations (FOV {}-{}°, seed {}), {} panoramas ({} scenes) of the model's {} split\n",
         match opts.tta {
@@ -134,14 +135,14 @@ pub fn run(a: &EvalViewsArgs) -> Result<(), String> {
         opts.fov_deg.1,
         opts.seed,
         files.len(),
-        scenes_in_order(&all).len(),
+        scenes.len(),
         a.split
     );
     println!(
         "| scene | views | image-only mean / median / P90 ° | assume upright mean / median ° |"
     );
     println!("|---|---:|---:|---:|");
-    for name in scenes_in_order(&all) {
+    for name in scenes {
         let r: Vec<&ViewResult> = all.iter().filter(|v| v.scene == name).collect();
         println!("{}", line(name, &r));
     }
