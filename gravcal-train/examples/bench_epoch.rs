@@ -39,6 +39,7 @@ fn main() {
         calibration_frames: DEFAULT_CALIBRATION_FRAMES,
         command_line: a.join(" "),
         echo: true,
+        gate_from: Vec::new(),
     };
     match run(&args) {
         Ok(m) => println!(

@@ -14,6 +14,7 @@
 //! | [`data`] | frames in memory, batches, feature standardization |
 //! | [`metrics`] | evaluation through gravcal-nostd's fusion, per-bin tables |
 //! | [`gate_calibration`] | τ/δ calibration on validation scenes |
+//! | [`out_of_fold`] | held-out folds of the training scenes, the gate fitted on their predictions |
 //! | [`train`] | the training loop |
 //! | [`export`] | model directory writer and loader |
 //! | [`plot`] | training curves PNG |
@@ -34,6 +35,7 @@ pub mod image_head;
 pub mod loss;
 pub mod metrics;
 pub mod model;
+pub mod out_of_fold;
 pub mod plot;
 pub mod prior_mlp;
 pub mod requantize;

@@ -76,13 +76,25 @@ struct Cli {
     /// chosen among them): a run that overfits after a few epochs, at the same learning rates.
     #[arg(long, value_name = "N")]
     stop_after: Option<usize>,
+    /// Hold fold K of N of the training split's scenes out of training (in place of the test
+    /// split) and write the model's raw outputs on it to `out_of_fold.csv` in `--out`: one of
+    /// the N runs whose predictions `--gate-from` fits the gate on.
+    #[arg(long, value_name = "K/N")]
+    hold_out_fold: Option<gravcal_train::out_of_fold::Fold>,
+    /// Fit the gate calibration on these out-of-fold predictions (the `out_of_fold.csv` of the
+    /// `--hold-out-fold 1/N` .. `N/N` runs, comma-separated) instead of on the validation
+    /// split.
+    #[arg(long, value_name = "FILES", value_delimiter = ',', conflicts_with_all = [
+        "hold_out_fold", "no_gate_calibration",
+    ])]
+    gate_from: Vec<PathBuf>,
     /// Do not train: write the int8 blob of this trained model folder again with the current
     /// quantization, calibrated on the train split of `--dataset` (pooled features of the
     /// model's own backbone), into `--out` (may be the same folder).
     #[arg(long, value_name = "MODEL_DIR", conflicts_with_all = [
         "epochs", "batch", "lr_heads", "lr_backbone", "seed", "spatial_neck", "init",
         "finetune_frames", "hidden", "no_standardize", "no_gate_calibration", "lambda_img", "ema",
-        "stop_after", "gate_margin",
+        "stop_after", "gate_margin", "hold_out_fold", "gate_from",
     ])]
     requantize: Option<PathBuf>,
 }
@@ -149,7 +161,10 @@ fn main() -> ExitCode {
             ema: cli.ema,
             stop_after: cli.stop_after,
             gate_margin_z: cli.gate_margin,
+            hold_out_fold: cli.hold_out_fold,
+            gate_from: None,
         },
+        gate_from: cli.gate_from,
         calibration_frames,
         command_line,
         echo: true,

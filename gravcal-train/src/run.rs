@@ -32,6 +32,9 @@ pub struct RunArgs {
     pub command_line: String,
     /// Echo the log to stderr.
     pub echo: bool,
+    /// Out-of-fold prediction files to fit the gate on (`--gate-from`; empty: the validation
+    /// split).
+    pub gate_from: Vec<PathBuf>,
 }
 
 /// Writes to stderr (optionally) and keeps a copy.
@@ -104,6 +107,9 @@ pub fn run(args: &RunArgs) -> Result<Manifest, TrainError> {
     if ds.meta.feature_shape.len() == 3 && cfg.tail.is_none() {
         cfg.tail = Some(pinned_tail(&ds)?);
     }
+    if !args.gate_from.is_empty() {
+        cfg.gate_from = Some(crate::out_of_fold::read_predictions(&args.gate_from)?);
+    }
     let mut log = Tee {
         echo: args.echo,
         text: Vec::new(),
@@ -119,6 +125,9 @@ pub fn run(args: &RunArgs) -> Result<Manifest, TrainError> {
     let mut train_idx = ds.split_indices(Split::Train);
     if let Some(n) = cfg.finetune_frames {
         train_idx.truncate(n);
+    }
+    if let Some(fold) = cfg.hold_out_fold {
+        train_idx = crate::out_of_fold::hold_out(&ds, &train_idx, fold)?.0;
     }
     let (raw_train, raw_val) = match &outcome.tail {
         Some(t) => (t.raw_train.clone(), t.raw_val.clone()),
@@ -138,6 +147,19 @@ pub fn run(args: &RunArgs) -> Result<Manifest, TrainError> {
         &args.command_line,
         &String::from_utf8_lossy(&log.text),
     )?;
+    if let (Some(fold), Some((frames, raw))) = (cfg.hold_out_fold, &outcome.test_outputs) {
+        let path = args.out.join(crate::out_of_fold::PREDICTIONS_FILE);
+        crate::out_of_fold::write_predictions(&path, frames, raw)?;
+        writeln!(
+            log,
+            "fold {}/{}: raw outputs on the {} held-out frames written to {}",
+            fold.k,
+            fold.n,
+            frames.len(),
+            path.display()
+        )
+        .ok();
+    }
     if let Some(p) = &m.int8_vs_f32 {
         writeln!(
             log,

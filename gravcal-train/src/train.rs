@@ -19,6 +19,7 @@ use crate::gate_calibration::{self, CalibrationFit, GateCalibration};
 use crate::loss::loss;
 use crate::metrics::{RawOutputs, Scores, run_heads, score};
 use crate::model::{GravCalModel, Variant, default_dims, init_weights};
+use crate::out_of_fold::{self, Fold, Predictions};
 use crate::weight_average::WeightAverage;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
@@ -77,6 +78,29 @@ pub struct TrainConfig {
     /// The gate calibration's margin for unseen scenes, in scene-clustered standard errors
     /// ([`crate::gate_calibration::MARGIN_Z`]; 0: the mean alone, the rule before the margin).
     pub gate_margin_z: f64,
+    /// Hold this fold of the training split's scenes out of training; its frames take the
+    /// test split's place ([`crate::out_of_fold`]).
+    pub hold_out_fold: Option<Fold>,
+    /// Fit the gate calibration on these out-of-fold predictions instead of the validation
+    /// split ([`crate::out_of_fold::read_predictions`]; the manifest names the files).
+    #[serde(serialize_with = "serialize_gate_from")]
+    pub gate_from: Option<Predictions>,
+}
+
+fn serialize_gate_from<S: serde::Serializer>(
+    p: &Option<Predictions>,
+    s: S,
+) -> Result<S::Ok, S::Error> {
+    use serde::Serialize;
+    p.as_ref()
+        .map(|p| {
+            serde_json::json!({
+                "files": p.files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>(),
+                "frames": p.frames.len(),
+                "scenes": out_of_fold::scene_set(&p.frames).len(),
+            })
+        })
+        .serialize(s)
 }
 
 impl Default for TrainConfig {
@@ -99,6 +123,8 @@ impl Default for TrainConfig {
             ema: None,
             stop_after: None,
             gate_margin_z: gate_calibration::MARGIN_Z,
+            hold_out_fold: None,
+            gate_from: None,
         }
     }
 }
@@ -159,6 +185,9 @@ pub struct TrainOutcome {
     pub peak_rss_mib: f64,
     /// The fine-tuned tail of the best epoch, when the dataset held block activations.
     pub tail: Option<TailOutcome>,
+    /// The test frames' labels and their raw (uncalibrated) head outputs; with
+    /// [`TrainConfig::hold_out_fold`], the held-out fold's: the out-of-fold predictions.
+    pub test_outputs: Option<(Frames, RawOutputs)>,
 }
 
 /// What fine-tuning the backbone tail produced.
@@ -406,9 +435,30 @@ pub fn train(
             message: "no training frames (index.csv has no `train` rows)".into(),
         });
     }
+    let test_idx = match cfg.hold_out_fold {
+        Some(fold) => {
+            let (kept, held) = out_of_fold::hold_out(ds, &train_idx, fold)?;
+            writeln!(
+                log,
+                "hold-out fold {}/{}: {} of {} training frames held out, in place of the test split",
+                fold.k,
+                fold.n,
+                held.len(),
+                train_idx.len()
+            )
+            .ok();
+            train_idx = kept;
+            held
+        }
+        None => ds.split_indices(Split::Test),
+    };
     let mut train_set = Frames::from_dataset(ds, &train_idx)?;
     let mut val_set = Frames::from_dataset(ds, &ds.split_indices(Split::Val))?;
-    let mut test_set = Frames::from_dataset(ds, &ds.split_indices(Split::Test))?;
+    let mut test_set = Frames::from_dataset(ds, &test_idx)?;
+    if let Some(p) = &cfg.gate_from {
+        out_of_fold::check_disjoint(p, &val_set, "validation")?;
+        out_of_fold::check_disjoint(p, &test_set, "test")?;
+    }
     let plain = Device::flex();
     let device = plain.clone().autodiff();
     // Fine-tuning: the activations stay as they are (channels-last) and every evaluation
@@ -661,7 +711,20 @@ pub fn train(
     };
 
     let val_uncalibrated = score(&val_set, &raw, &GateCalibration::IDENTITY);
-    let calibration = if cfg.calibrate_gate && !val_set.is_empty() {
+    let calibration = if let Some(p) = cfg.gate_from.as_ref().filter(|_| cfg.calibrate_gate) {
+        let fit = gate_calibration::fit_with_margin(&p.frames, &p.raw, cfg.gate_margin_z);
+        writeln!(
+            log,
+            "gate calibrated on {} out-of-fold predictions of {} scenes ({} files): fused {:.2}° -> {:.2}°",
+            p.frames.len(),
+            out_of_fold::scene_set(&p.frames).len(),
+            p.files.len(),
+            fit.before_mean_deg,
+            fit.after_mean_deg
+        )
+        .ok();
+        fit
+    } else if cfg.calibrate_gate && !val_set.is_empty() {
         CalibrationFit {
             out_of_scene: gate_calibration::out_of_scene(&val_set, &raw, cfg.gate_margin_z),
             ..gate_calibration::fit_with_margin(&val_set, &raw, cfg.gate_margin_z)
@@ -696,14 +759,14 @@ pub fn train(
         }
         _ => None,
     };
-    let test = (!test_set.is_empty()).then(|| {
+    let test_outputs = (!test_set.is_empty()).then(|| {
         let m = GravCalModel::from_weights(&weights, &plain);
-        score(
-            &test_set,
-            &run_heads(&m, &test_set, &plain, 256, cfg.lambda_img),
-            &calibration.chosen,
-        )
+        let raw = run_heads(&m, &test_set, &plain, 256, cfg.lambda_img);
+        (test_set.clone_labels(), raw)
     });
+    let test = test_outputs
+        .as_ref()
+        .map(|(f, raw)| score(f, raw, &calibration.chosen));
     let seconds_per_epoch =
         history.iter().map(|h| h.seconds).sum::<f64>() / history.len().max(1) as f64;
     let peak = peak_rss_mib();
@@ -764,5 +827,6 @@ pub fn train(
         seconds_per_epoch,
         peak_rss_mib: peak,
         tail,
+        test_outputs,
     })
 }

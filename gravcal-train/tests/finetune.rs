@@ -111,6 +111,7 @@ fn short_finetune_writes_a_tail_the_host_runs() {
             calibration_frames: usize::MAX,
             command_line: "test".into(),
             echo: false,
+            gate_from: Vec::new(),
         };
         let m = run(&args).unwrap();
         let c = neck.map_or(1280, |k| k * 49);
@@ -193,6 +194,7 @@ fn short_finetune_writes_a_tail_the_host_runs() {
         calibration_frames: usize::MAX,
         command_line: "test".into(),
         echo: false,
+        gate_from: Vec::new(),
     })
     .unwrap_err()
     .to_string();
@@ -227,6 +229,7 @@ fn a_tail_dataset_without_a_test_split_trains() {
         calibration_frames: usize::MAX,
         command_line: "test".into(),
         echo: false,
+        gate_from: Vec::new(),
     })
     .unwrap();
     assert_eq!(m.data.test_frames, 0);

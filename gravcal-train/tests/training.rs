@@ -165,6 +165,7 @@ fn a_run_writes_a_model_dir_that_loads_and_fine_tunes() {
         calibration_frames: 64,
         command_line: "gravcal-train test".into(),
         echo: false,
+        gate_from: Vec::new(),
     };
     let m = run(&args).unwrap();
     assert!(
@@ -286,4 +287,83 @@ fn a_run_writes_a_model_dir_that_loads_and_fine_tunes() {
     a3.dataset = dir.path().join("nope");
     let e = run(&a3).unwrap_err().to_string();
     assert!(e.contains("dataset.json"), "{e}");
+}
+
+#[test]
+fn out_of_fold_runs_predict_each_training_scene_once_and_the_gate_is_fitted_on_them() {
+    use gravcal_train::gate_calibration::{MARGIN_Z, fit_with_margin};
+    use gravcal_train::out_of_fold::{Fold, PREDICTIONS_FILE, read_predictions};
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    gravcal_train::synthetic::make_dataset(&data, 15, 20, 32, 4).unwrap();
+    let ds = Dataset::open(&data, None).unwrap();
+    let sessions_of = |split: Split| -> std::collections::BTreeSet<String> {
+        ds.split_indices(split)
+            .into_iter()
+            .map(|i| ds.rows[i].session.clone())
+            .collect()
+    };
+    let train_frames = ds.split_indices(Split::Train).len();
+    let args = |out: &str, config: TrainConfig, gate_from: Vec<std::path::PathBuf>| RunArgs {
+        dataset: data.clone(),
+        out: dir.path().join(out),
+        init: None,
+        config,
+        calibration_frames: 64,
+        command_line: "gravcal-train test".into(),
+        echo: false,
+        gate_from,
+    };
+    let mut files = Vec::new();
+    for k in 1..=3 {
+        let config = TrainConfig {
+            hold_out_fold: Some(Fold { k, n: 3 }),
+            ..cfg(2, 1, (8, 16, 16))
+        };
+        let m = run(&args(&format!("fold{k}"), config, Vec::new())).unwrap();
+        let file = dir.path().join(format!("fold{k}")).join(PREDICTIONS_FILE);
+        let p = read_predictions(std::slice::from_ref(&file)).unwrap();
+        // The held-out fold took the test split's place and was not trained on.
+        assert_eq!(m.data.train_frames + p.frames.len(), train_frames);
+        assert_eq!(m.data.test_frames, p.frames.len());
+        files.push(file);
+    }
+    // Together the folds predict every training frame once, and nothing else.
+    let p = read_predictions(&files).unwrap();
+    assert_eq!(p.frames.len(), train_frames);
+    let predicted: std::collections::BTreeSet<String> = p.frames.session.iter().cloned().collect();
+    assert_eq!(predicted, sessions_of(Split::Train));
+
+    // The final model trains on every training scene and fits its gate on the predictions.
+    let m = run(&args("final", cfg(2, 1, (8, 16, 16)), files.clone())).unwrap();
+    assert_eq!(m.data.train_frames, train_frames);
+    let want = fit_with_margin(&p.frames, &p.raw, MARGIN_Z);
+    assert_eq!(m.gate_calibration.chosen, want.chosen);
+    assert_eq!(m.gate_calibration.before_mean_deg, want.before_mean_deg);
+    let json: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("final/manifest.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(json["training"]["gate_from"]["frames"], train_frames);
+    assert_eq!(
+        json["training"]["gate_from"]["files"]
+            .as_array()
+            .unwrap()
+            .len(),
+        3
+    );
+
+    // Predictions of a validation scene are refused: the gate would be judged where it was fitted.
+    let val = sessions_of(Split::Val).into_iter().next().unwrap();
+    let first = p.frames.session[0].clone();
+    let text = std::fs::read_to_string(&files[0]).unwrap();
+    let leaked = dir.path().join("leaked.csv");
+    std::fs::write(
+        &leaked,
+        text.replace(&format!("\n{first},"), &format!("\n{val},")),
+    )
+    .unwrap();
+    let e = run(&args("leak", cfg(1, 1, (8, 16, 16)), vec![leaked])).unwrap_err();
+    assert!(e.to_string().contains("validation scenes"), "{e}");
+    assert!(!dir.path().join("leak").exists(), "nothing written");
 }
