@@ -772,8 +772,15 @@ pub fn train(
     let peak = peak_rss_mib();
     writeln!(
         log,
-        "best epoch {best_epoch}; gate calibration {:?} (val fused {:.2}° -> {:.2}°); {seconds_per_epoch:.2} s/epoch, peak memory {peak:.0} MiB",
-        calibration.chosen, calibration.before_mean_deg, calibration.after_mean_deg
+        "best epoch {best_epoch}; gate calibration {:?} ({} fused {:.2}° -> {:.2}°); {seconds_per_epoch:.2} s/epoch, peak memory {peak:.0} MiB",
+        calibration.chosen,
+        if cfg.gate_from.is_some() && cfg.calibrate_gate {
+            "out-of-fold"
+        } else {
+            "val"
+        },
+        calibration.before_mean_deg,
+        calibration.after_mean_deg
     )
     .ok();
     writeln!(
