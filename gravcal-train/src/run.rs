@@ -122,13 +122,7 @@ pub fn run(args: &RunArgs) -> Result<Manifest, TrainError> {
     )
     .ok();
     let outcome = train(&ds, &cfg, &mut log)?;
-    let mut train_idx = ds.split_indices(Split::Train);
-    if let Some(n) = cfg.finetune_frames {
-        train_idx.truncate(n);
-    }
-    if let Some(fold) = cfg.hold_out_fold {
-        train_idx = crate::out_of_fold::hold_out(&ds, &train_idx, fold)?.0;
-    }
+    let train_idx = crate::train::split_rows(&ds, &cfg)?.0;
     let (raw_train, raw_val) = match &outcome.tail {
         Some(t) => (t.raw_train.clone(), t.raw_val.clone()),
         None => (

@@ -347,6 +347,20 @@ fn host_tail(
         .map(|(base, (_, _, t))| t.valid().to_host(base))
 }
 
+/// The dataset rows a run trains and tests on: the train split (only its first
+/// `finetune_frames`), and the test split; with `hold_out_fold`, the fold's scenes leave the
+/// training rows and take the test split's place ([`out_of_fold::hold_out`]).
+pub fn split_rows(ds: &Dataset, cfg: &TrainConfig) -> Result<(Vec<usize>, Vec<usize>), TrainError> {
+    let mut train_idx = ds.split_indices(Split::Train);
+    if let Some(n) = cfg.finetune_frames {
+        train_idx.truncate(n);
+    }
+    match cfg.hold_out_fold {
+        Some(fold) if !train_idx.is_empty() => out_of_fold::hold_out(ds, &train_idx, fold),
+        _ => Ok((train_idx, ds.split_indices(Split::Test))),
+    }
+}
+
 /// Trains on an opened dataset. `log` receives the per-epoch lines and the final tables.
 pub fn train(
     ds: &Dataset,
@@ -425,33 +439,24 @@ pub fn train(
             "lr-backbone must be finite and >= 0".into(),
         ));
     }
-    let mut train_idx = ds.split_indices(Split::Train);
-    if let Some(n) = cfg.finetune_frames {
-        train_idx.truncate(n);
-    }
+    let (train_idx, test_idx) = split_rows(ds, cfg)?;
     if train_idx.is_empty() {
         return Err(TrainError::BadDataset {
             path: ds.root.clone(),
             message: "no training frames (index.csv has no `train` rows)".into(),
         });
     }
-    let test_idx = match cfg.hold_out_fold {
-        Some(fold) => {
-            let (kept, held) = out_of_fold::hold_out(ds, &train_idx, fold)?;
-            writeln!(
-                log,
-                "hold-out fold {}/{}: {} of {} training frames held out, in place of the test split",
-                fold.k,
-                fold.n,
-                held.len(),
-                train_idx.len()
-            )
-            .ok();
-            train_idx = kept;
-            held
-        }
-        None => ds.split_indices(Split::Test),
-    };
+    if let Some(fold) = cfg.hold_out_fold {
+        writeln!(
+            log,
+            "hold-out fold {}/{}: {} of {} training frames held out, in place of the test split",
+            fold.k,
+            fold.n,
+            test_idx.len(),
+            train_idx.len() + test_idx.len()
+        )
+        .ok();
+    }
     let mut train_set = Frames::from_dataset(ds, &train_idx)?;
     let mut val_set = Frames::from_dataset(ds, &ds.split_indices(Split::Val))?;
     let mut test_set = Frames::from_dataset(ds, &test_idx)?;
