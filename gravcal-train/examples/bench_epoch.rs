@@ -40,6 +40,7 @@ fn main() {
         command_line: a.join(" "),
         echo: true,
         gate_from: Vec::new(),
+        fusion_from: Vec::new(),
     };
     match run(&args) {
         Ok(m) => println!(

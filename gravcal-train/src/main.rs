@@ -88,13 +88,21 @@ struct Cli {
         "hold_out_fold", "no_gate_calibration",
     ])]
     gate_from: Vec<PathBuf>,
+    /// Train the gate and the correction of the `--init` model again on out-of-fold image
+    /// estimates (the `out_of_fold.csv` of the `--hold-out-fold` runs, comma-separated): its
+    /// backbone tail and image head stay frozen, each training frame's image estimate in the
+    /// fusion is the one of the fold model that did not see its scene, and `L_img` is off.
+    #[arg(long, value_name = "FILES", value_delimiter = ',', requires = "init", conflicts_with_all = [
+        "hold_out_fold", "gate_from", "spatial_neck",
+    ])]
+    fusion_from: Vec<PathBuf>,
     /// Do not train: write the int8 blob of this trained model folder again with the current
     /// quantization, calibrated on the train split of `--dataset` (pooled features of the
     /// model's own backbone), into `--out` (may be the same folder).
     #[arg(long, value_name = "MODEL_DIR", conflicts_with_all = [
         "epochs", "batch", "lr_heads", "lr_backbone", "seed", "spatial_neck", "init",
         "finetune_frames", "hidden", "no_standardize", "no_gate_calibration", "lambda_img", "ema",
-        "stop_after", "gate_margin", "hold_out_fold", "gate_from",
+        "stop_after", "gate_margin", "hold_out_fold", "gate_from", "fusion_from",
     ])]
     requantize: Option<PathBuf>,
 }
@@ -163,8 +171,10 @@ fn main() -> ExitCode {
             gate_margin_z: cli.gate_margin,
             hold_out_fold: cli.hold_out_fold,
             gate_from: None,
+            fusion_from: None,
         },
         gate_from: cli.gate_from,
+        fusion_from: cli.fusion_from,
         calibration_frames,
         command_line,
         echo: true,

@@ -158,12 +158,10 @@ impl GravCalModel {
         let (img_raw, g_img) = self.image.forward(f);
         let g_corr = apply_correction(g_prior, corr.delta_x.clone(), corr.delta_y.clone());
         let (tau, g_pred) = match variant {
-            Variant::Fused => {
-                let t = corr.tau.clone();
-                let one_minus = t.clone().neg().add_scalar(1.0);
-                let g = normalize(t.clone() * g_img.clone() + one_minus * g_corr.clone());
-                (t, g)
-            }
+            Variant::Fused => (
+                corr.tau.clone(),
+                fuse(corr.tau.clone(), g_img.clone(), g_corr.clone()),
+            ),
             Variant::ImuOnly => (corr.tau.zeros_like(), g_corr.clone()),
             Variant::ImageOnly => (corr.tau.ones_like(), g_img.clone()),
         };
@@ -180,6 +178,12 @@ impl GravCalModel {
             g_pred,
         }
     }
+}
+
+/// The gate fusion `normalize(τ g_img + (1 − τ) g_corr)`; `τ` `[B, 1]`, the vectors `[B, 3]`.
+pub fn fuse(tau: Tensor<2>, g_img: Tensor<2>, g_corr: Tensor<2>) -> Tensor<2> {
+    let one_minus = tau.clone().neg().add_scalar(1.0);
+    normalize(tau * g_img + one_minus * g_corr)
 }
 
 /// Seeded initial weights with the paper's initialisations.

@@ -19,6 +19,14 @@
 //!    exported weights as before. The validation split stays what it was: scenes no model of
 //!    the procedure trained on, the check of the result.
 //!
+//! 3. Or, a second stage: `gravcal-train --init FINAL --fusion-from F1,F2,…` trains the gate
+//!    and the correction (PriorMLP and correction head) of the final model again, its
+//!    backbone tail and image head frozen, with each training frame's image estimate in
+//!    `L_main`'s fusion replaced by its out-of-fold one ([`image_estimates`]) and `L_img` off:
+//!    the gate learns how far to trust an image estimate of a scene the image branch did not
+//!    see, instead of one of a scene it trained on (the trainer issue's "train the gate and the
+//!    fusion on image predictions from scenes the image branch did not see").
+//!
 //! The fitted scalars act on the final model's outputs, not the fold models': the procedure
 //! assumes the final model errs on a new scene the way the fold models erred on theirs (the
 //! usual assumption of out-of-fold calibration; the final model trained on more scenes, so its
@@ -274,11 +282,65 @@ pub fn check_disjoint(
         Ok(())
     } else {
         Err(TrainError::Config(format!(
-            "gate-from: the predictions hold {what} scenes ({}): the gate must be fitted on \
+            "out-of-fold predictions hold {what} scenes ({}): the gate must be fitted on \
              training scenes only",
             shared.join(", ")
         )))
     }
+}
+
+/// The out-of-fold image estimate (unit vector) of every frame of `frames`, in its row order:
+/// the k-th frame of a session is the k-th prediction of that session (both keep the
+/// dataset's row order), and its prior and ground truth must be the frame's (to 1e-6). Every
+/// frame needs a prediction and every prediction a frame: files of another dataset, of another
+/// training split or missing a fold are refused, naming the session.
+pub fn image_estimates(
+    predictions: &Predictions,
+    frames: &Frames,
+) -> Result<Vec<[f32; 3]>, TrainError> {
+    let p = &predictions.frames;
+    let mut rows: BTreeMap<&str, Vec<usize>> = BTreeMap::new();
+    for (i, s) in p.session.iter().enumerate() {
+        rows.entry(s.as_str()).or_default().push(i);
+    }
+    let mut used: BTreeMap<&str, usize> = BTreeMap::new();
+    let bad = |m: String| TrainError::Config(format!("fusion-from: {m}"));
+    let close = |a: [f32; 3], b: [f32; 3]| a.iter().zip(&b).all(|(x, y)| (x - y).abs() <= 1e-6);
+    let mut out = Vec::with_capacity(frames.len());
+    for i in 0..frames.len() {
+        let s = frames.session[i].as_str();
+        let k = used.entry(s).or_default();
+        let j = *rows.get(s).and_then(|r| r.get(*k)).ok_or_else(|| {
+            bad(format!(
+                "no out-of-fold prediction for frame {} of training session `{s}` (a fold missing?)",
+                *k + 1
+            ))
+        })?;
+        *k += 1;
+        if !close(p.prior_of(j), frames.prior_of(i)) || !close(p.gt_of(j), frames.gt_of(i)) {
+            return Err(bad(format!(
+                "frame {k} of session `{s}`: the prediction's prior or ground truth is not the \
+                 dataset's (predictions of another dataset?)"
+            )));
+        }
+        let m = predictions.raw.img_raw[j];
+        let n = (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt();
+        if !(n.is_finite() && n > 1e-12) {
+            return Err(bad(format!(
+                "frame {k} of session `{s}`: the image estimate has no direction"
+            )));
+        }
+        out.push([m[0] / n, m[1] / n, m[2] / n]);
+    }
+    if let Some((s, r)) = rows.iter().find(|(s, r)| used.get(*s) != Some(&r.len())) {
+        return Err(bad(format!(
+            "{} predictions of session `{s}`, {} training frames: the files are not of this \
+             training split",
+            r.len(),
+            used.get(s).copied().unwrap_or(0)
+        )));
+    }
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -400,5 +462,54 @@ mod tests {
         assert_eq!(scene_set(&p.frames), scene_set(&val));
         assert!(check_disjoint(&p, &val, "validation").is_err());
         assert!(check_disjoint(&p, &other, "validation").is_ok());
+    }
+
+    #[test]
+    fn image_estimates_follow_each_session_in_order_and_refuse_what_does_not_match() {
+        let (f, r) = labels(&["alpha-s1", "beta-s2", "alpha-s1", "beta-s2"]);
+        // The predictions in another order of sessions (fold files concatenated), each
+        // session's frames still in their order.
+        let order = [1, 3, 0, 2];
+        let pick = |idx: &[usize]| {
+            let mut pf = Frames::default();
+            let mut pr = RawOutputs::default();
+            for &i in idx {
+                pf.prior.extend(f.prior_of(i));
+                pf.gt.extend(f.gt_of(i));
+                pf.tau_star.push(f.tau_star[i]);
+                pf.prior_err_deg.push(f.prior_err_deg[i]);
+                pf.nongravity.push(f.nongravity[i]);
+                pf.session.push(f.session[i].clone());
+                pr.corr_logits.push(r.corr_logits[i]);
+                pr.img_raw.push(r.img_raw[i]);
+            }
+            Predictions {
+                frames: pf,
+                raw: pr,
+                files: Vec::new(),
+            }
+        };
+        let p = pick(&order);
+        let est = image_estimates(&p, &f).unwrap();
+        for (i, e) in est.iter().enumerate() {
+            let m = r.img_raw[i];
+            let n = (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt();
+            for a in 0..3 {
+                assert!((e[a] - m[a] / n).abs() < 1e-6, "frame {i}");
+            }
+        }
+        // A session's frames swapped: priors differ, refused.
+        let e = image_estimates(&pick(&[3, 1, 0, 2]), &f).unwrap_err();
+        assert!(e.to_string().contains("not the dataset's"), "{e}");
+        // A frame without a prediction, and a prediction without a frame.
+        let e = image_estimates(&pick(&[1, 3, 0]), &f).unwrap_err();
+        assert!(e.to_string().contains("no out-of-fold prediction"), "{e}");
+        let (fewer, _) = labels(&["alpha-s1", "beta-s2", "alpha-s1"]);
+        let e = image_estimates(&p, &fewer).unwrap_err();
+        assert!(e.to_string().contains("not of this training split"), "{e}");
+        // An image estimate without a direction.
+        let mut zero = pick(&order);
+        zero.raw.img_raw[0] = [0.0; 3];
+        assert!(image_estimates(&zero, &f).is_err());
     }
 }

@@ -35,6 +35,9 @@ pub struct RunArgs {
     /// Out-of-fold prediction files to fit the gate on (`--gate-from`; empty: the validation
     /// split).
     pub gate_from: Vec<PathBuf>,
+    /// Out-of-fold prediction files whose image estimates the gate and the correction of the
+    /// `--init` model are trained on (`--fusion-from`; empty: none).
+    pub fusion_from: Vec<PathBuf>,
 }
 
 /// Writes to stderr (optionally) and keeps a copy.
@@ -109,6 +112,9 @@ pub fn run(args: &RunArgs) -> Result<Manifest, TrainError> {
     }
     if !args.gate_from.is_empty() {
         cfg.gate_from = Some(crate::out_of_fold::read_predictions(&args.gate_from)?);
+    }
+    if !args.fusion_from.is_empty() {
+        cfg.fusion_from = Some(crate::out_of_fold::read_predictions(&args.fusion_from)?);
     }
     let mut log = Tee {
         echo: args.echo,

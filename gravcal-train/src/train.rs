@@ -18,7 +18,7 @@ use crate::error::TrainError;
 use crate::gate_calibration::{self, CalibrationFit, GateCalibration};
 use crate::loss::loss;
 use crate::metrics::{RawOutputs, Scores, run_heads, score};
-use crate::model::{GravCalModel, Variant, default_dims, init_weights};
+use crate::model::{GravCalModel, Variant, default_dims, fuse, init_weights};
 use crate::out_of_fold::{self, Fold, Predictions};
 use crate::weight_average::WeightAverage;
 use burn::optim::{AdamConfig, GradientsParams};
@@ -83,11 +83,16 @@ pub struct TrainConfig {
     pub hold_out_fold: Option<Fold>,
     /// Fit the gate calibration on these out-of-fold predictions instead of the validation
     /// split ([`crate::out_of_fold::read_predictions`]; the manifest names the files).
-    #[serde(serialize_with = "serialize_gate_from")]
+    #[serde(serialize_with = "serialize_predictions")]
     pub gate_from: Option<Predictions>,
+    /// Train the gate and the correction of the `--init` model again on these out-of-fold
+    /// predictions' image estimates, the backbone tail and the image head frozen
+    /// ([`crate::out_of_fold::image_estimates`]; the manifest names the files).
+    #[serde(serialize_with = "serialize_predictions")]
+    pub fusion_from: Option<Predictions>,
 }
 
-fn serialize_gate_from<S: serde::Serializer>(
+fn serialize_predictions<S: serde::Serializer>(
     p: &Option<Predictions>,
     s: S,
 ) -> Result<S::Ok, S::Error> {
@@ -125,6 +130,7 @@ impl Default for TrainConfig {
             gate_margin_z: gate_calibration::MARGIN_Z,
             hold_out_fold: None,
             gate_from: None,
+            fusion_from: None,
         }
     }
 }
@@ -434,6 +440,16 @@ pub fn train(
             });
         }
     };
+    if cfg.fusion_from.is_some() && cfg.init.is_none() {
+        return Err(TrainError::Config(
+            "fusion-from trains the gate of a trained model: give it with --init MODEL_DIR".into(),
+        ));
+    }
+    if cfg.fusion_from.is_some() && (cfg.gate_from.is_some() || cfg.hold_out_fold.is_some()) {
+        return Err(TrainError::Config(
+            "fusion-from goes with neither gate-from nor hold-out-fold".into(),
+        ));
+    }
     if finetune.is_some() && !(cfg.lr_backbone.is_finite() && cfg.lr_backbone >= 0.0) {
         return Err(TrainError::Config(
             "lr-backbone must be finite and >= 0".into(),
@@ -460,7 +476,7 @@ pub fn train(
     let mut train_set = Frames::from_dataset(ds, &train_idx)?;
     let mut val_set = Frames::from_dataset(ds, &ds.split_indices(Split::Val))?;
     let mut test_set = Frames::from_dataset(ds, &test_idx)?;
-    if let Some(p) = &cfg.gate_from {
+    for p in [&cfg.gate_from, &cfg.fusion_from].into_iter().flatten() {
         out_of_fold::check_disjoint(p, &val_set, "validation")?;
         out_of_fold::check_disjoint(p, &test_set, "test")?;
     }
@@ -479,6 +495,25 @@ pub fn train(
         test_set = acts.pooled(&tail0, &raw[2], &plain);
         tail_state = Some((acts, raw, TailModel::from_host(base, &device)?));
     }
+    // --fusion-from: the tail and the image head stay as loaded, so the pooled features above
+    // are final and the tail is not run again; each training frame's image estimate in the
+    // fusion is its out-of-fold one.
+    let fusion_img = match &cfg.fusion_from {
+        Some(p) => {
+            tail_state = None;
+            let img = out_of_fold::image_estimates(p, &train_set)?;
+            writeln!(
+                log,
+                "fusion trained on {} out-of-fold image estimates of {} scenes ({} files); backbone tail and image head frozen",
+                img.len(),
+                out_of_fold::scene_set(&p.frames).len(),
+                p.files.len()
+            )
+            .ok();
+            Some(img)
+        }
+        None => None,
+    };
     let c = train_set.c;
     let summary = DataSummary {
         train_frames: train_set.len(),
@@ -582,8 +617,19 @@ pub fn train(
                 }
                 None => b.features,
             };
-            let fw = model.forward(features, b.prior, Variant::Fused);
-            let l = loss(&fw, b.gt, b.tau_star, cfg.lambda_img);
+            let mut fw = model.forward(features, b.prior, Variant::Fused);
+            let lambda_img = match &fusion_img {
+                // The out-of-fold estimate in place of the image head's: nothing of the loss
+                // depends on the image head any more, so it gets no gradient.
+                Some(img) => {
+                    let v: Vec<f32> = chunk.iter().flat_map(|&i| img[i]).collect();
+                    fw.g_img = Tensor::from_data(TensorData::new(v, [chunk.len(), 3]), &device);
+                    fw.g_pred = fuse(fw.tau.clone(), fw.g_img.clone(), fw.g_corr.clone());
+                    0.0
+                }
+                None => cfg.lambda_img,
+            };
+            let l = loss(&fw, b.gt, b.tau_star, lambda_img);
             let total = l.total.clone().into_scalar::<f32>();
             if !total.is_finite() {
                 skipped += 1;
@@ -762,6 +808,13 @@ pub fn train(
                 raw_val,
             })
         }
+        // Frozen (--fusion-from): the loaded tail, and the features pooled through it at the
+        // start (raw: a model from --init is not standardized again).
+        (None, Some(base), _) if fusion_img.is_some() => Some(TailOutcome {
+            tail: base.clone(),
+            raw_train: train_set.clone(),
+            raw_val: val_set.clone(),
+        }),
         _ => None,
     };
     let test_outputs = (!test_set.is_empty()).then(|| {

@@ -112,6 +112,7 @@ fn short_finetune_writes_a_tail_the_host_runs() {
             command_line: "test".into(),
             echo: false,
             gate_from: Vec::new(),
+            fusion_from: Vec::new(),
         };
         let m = run(&args).unwrap();
         let c = neck.map_or(1280, |k| k * 49);
@@ -195,6 +196,7 @@ fn short_finetune_writes_a_tail_the_host_runs() {
         command_line: "test".into(),
         echo: false,
         gate_from: Vec::new(),
+        fusion_from: Vec::new(),
     })
     .unwrap_err()
     .to_string();
@@ -230,6 +232,7 @@ fn a_tail_dataset_without_a_test_split_trains() {
         command_line: "test".into(),
         echo: false,
         gate_from: Vec::new(),
+        fusion_from: Vec::new(),
     })
     .unwrap();
     assert_eq!(m.data.test_frames, 0);

@@ -166,6 +166,7 @@ fn a_run_writes_a_model_dir_that_loads_and_fine_tunes() {
         command_line: "gravcal-train test".into(),
         echo: false,
         gate_from: Vec::new(),
+        fusion_from: Vec::new(),
     };
     let m = run(&args).unwrap();
     assert!(
@@ -313,6 +314,7 @@ fn out_of_fold_runs_predict_each_training_scene_once_and_the_gate_is_fitted_on_t
         command_line: "gravcal-train test".into(),
         echo: false,
         gate_from,
+        fusion_from: Vec::new(),
     };
     let mut files = Vec::new();
     for k in 1..=3 {
@@ -366,4 +368,52 @@ fn out_of_fold_runs_predict_each_training_scene_once_and_the_gate_is_fitted_on_t
     let e = run(&args("leak", cfg(1, 1, (8, 16, 16)), vec![leaked])).unwrap_err();
     assert!(e.to_string().contains("validation scenes"), "{e}");
     assert!(!dir.path().join("leak").exists(), "nothing written");
+
+    // Second stage: the final model's gate and correction trained on the out-of-fold image
+    // estimates; its image head is not touched, the correction side is.
+    use gravcal_nostd::blob::LayerId;
+    let fusion = |out: &str, files: Vec<std::path::PathBuf>| RunArgs {
+        init: Some(dir.path().join("final")),
+        fusion_from: files,
+        ..args(out, cfg(2, 1, (8, 16, 16)), Vec::new())
+    };
+    let m = run(&fusion("fusion", files.clone())).unwrap();
+    assert_eq!(m.data.train_frames, train_frames);
+    let before = gravcal_train::export::load_model_dir(&dir.path().join("final"))
+        .unwrap()
+        .weights;
+    let after = gravcal_train::export::load_model_dir(&dir.path().join("fusion"))
+        .unwrap()
+        .weights;
+    for l in [LayerId::Img1, LayerId::Img2] {
+        assert_eq!(after.weights[l as usize], before.weights[l as usize], "{l:?}");
+        assert_eq!(after.bias[l as usize], before.bias[l as usize], "{l:?}");
+    }
+    assert_ne!(
+        after.weights[LayerId::Corr1 as usize],
+        before.weights[LayerId::Corr1 as usize]
+    );
+    let json: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("fusion/manifest.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(json["training"]["fusion_from"]["frames"], train_frames);
+    assert!(json["training"]["gate_from"].is_null());
+    // Deterministic.
+    run(&fusion("fusion2", files.clone())).unwrap();
+    let again = gravcal_train::export::load_model_dir(&dir.path().join("fusion2"))
+        .unwrap()
+        .weights;
+    assert_eq!(again.weights, after.weights);
+    // A fold missing: training frames without an out-of-fold estimate, refused, nothing written.
+    let e = run(&fusion("partial", files[..2].to_vec())).unwrap_err();
+    assert!(e.to_string().contains("no out-of-fold prediction"), "{e}");
+    assert!(!dir.path().join("partial").exists(), "nothing written");
+    // Without a trained model to start from, refused.
+    let e = run(&RunArgs {
+        init: None,
+        ..fusion("no-init", files.clone())
+    })
+    .unwrap_err();
+    assert!(e.to_string().contains("--init"), "{e}");
 }
