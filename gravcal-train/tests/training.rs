@@ -386,7 +386,10 @@ fn out_of_fold_runs_predict_each_training_scene_once_and_the_gate_is_fitted_on_t
         .unwrap()
         .weights;
     for l in [LayerId::Img1, LayerId::Img2] {
-        assert_eq!(after.weights[l as usize], before.weights[l as usize], "{l:?}");
+        assert_eq!(
+            after.weights[l as usize], before.weights[l as usize],
+            "{l:?}"
+        );
         assert_eq!(after.bias[l as usize], before.bias[l as usize], "{l:?}");
     }
     assert_ne!(
