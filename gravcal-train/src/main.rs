@@ -96,6 +96,10 @@ struct Cli {
         "hold_out_fold", "gate_from", "spatial_neck",
     ])]
     fusion_from: Vec<PathBuf>,
+    /// What `--fusion-from` trains: `correction` (PriorMLP and the correction head) or
+    /// `output` (only the correction head's output layer, δ and the τ logit).
+    #[arg(long, value_enum, default_value_t = gravcal_train::out_of_fold::FusionLayers::Correction, requires = "fusion_from")]
+    fusion_layers: gravcal_train::out_of_fold::FusionLayers,
     /// Do not train: write the int8 blob of this trained model folder again with the current
     /// quantization, calibrated on the train split of `--dataset` (pooled features of the
     /// model's own backbone), into `--out` (may be the same folder).
@@ -172,6 +176,7 @@ fn main() -> ExitCode {
             hold_out_fold: cli.hold_out_fold,
             gate_from: None,
             fusion_from: None,
+            fusion_layers: cli.fusion_layers,
         },
         gate_from: cli.gate_from,
         fusion_from: cli.fusion_from,

@@ -26,6 +26,9 @@
 //!    the gate learns how far to trust an image estimate of a scene the image branch did not
 //!    see, instead of one of a scene it trained on (the trainer issue's "train the gate and the
 //!    fusion on image predictions from scenes the image branch did not see").
+//!    [`FusionLayers`] says what of the correction side it trains: all of it, or only the
+//!    correction head's output layer (`δ` and the τ logit from the fixed hidden layer: a few
+//!    hundred weights, too few to learn the training scenes' features by heart).
 //!
 //! The fitted scalars act on the final model's outputs, not the fold models': the procedure
 //! assumes the final model errs on a new scene the way the fold models erred on theirs (the
@@ -47,6 +50,17 @@ pub const FOLD_SEED: u64 = 0x0f01_d5ee_d000_0001;
 
 /// File a `--hold-out-fold` run writes into its model folder.
 pub const PREDICTIONS_FILE: &str = "out_of_fold.csv";
+
+/// What a `--fusion-from` stage trains (the backbone tail and the image head stay frozen).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum FusionLayers {
+    /// PriorMLP and both correction-head layers.
+    #[default]
+    Correction,
+    /// Only the correction head's output layer (`Corr2`: `δx, δy` and the τ logit).
+    Output,
+}
 
 /// Fold `k` (1-based) of `n`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]

@@ -19,7 +19,7 @@ use crate::gate_calibration::{self, CalibrationFit, GateCalibration};
 use crate::loss::loss;
 use crate::metrics::{RawOutputs, Scores, run_heads, score};
 use crate::model::{GravCalModel, Variant, default_dims, fuse, init_weights};
-use crate::out_of_fold::{self, Fold, Predictions};
+use crate::out_of_fold::{self, Fold, FusionLayers, Predictions};
 use crate::weight_average::WeightAverage;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
@@ -90,6 +90,8 @@ pub struct TrainConfig {
     /// ([`crate::out_of_fold::image_estimates`]; the manifest names the files).
     #[serde(serialize_with = "serialize_predictions")]
     pub fusion_from: Option<Predictions>,
+    /// What the `fusion_from` stage trains.
+    pub fusion_layers: FusionLayers,
 }
 
 fn serialize_predictions<S: serde::Serializer>(
@@ -131,6 +133,7 @@ impl Default for TrainConfig {
             hold_out_fold: None,
             gate_from: None,
             fusion_from: None,
+            fusion_layers: FusionLayers::Correction,
         }
     }
 }
@@ -504,10 +507,11 @@ pub fn train(
             let img = out_of_fold::image_estimates(p, &train_set)?;
             writeln!(
                 log,
-                "fusion trained on {} out-of-fold image estimates of {} scenes ({} files); backbone tail and image head frozen",
+                "fusion trained on {} out-of-fold image estimates of {} scenes ({} files); backbone tail and image head frozen, trained: {:?}",
                 img.len(),
                 out_of_fold::scene_set(&p.frames).len(),
-                p.files.len()
+                p.files.len(),
+                cfg.fusion_layers
             )
             .ok();
             Some(img)
@@ -567,6 +571,15 @@ pub fn train(
     });
 
     let mut model = GravCalModel::from_weights(&initial, &device);
+    if fusion_img.is_some() {
+        // The image head gets no gradient (the loss no longer depends on it); freezing it
+        // keeps it so by construction, and `Output` freezes the rest but the last layer.
+        model.image = model.image.no_grad();
+        if cfg.fusion_layers == FusionLayers::Output {
+            model.prior = model.prior.no_grad();
+            model.correction.l1 = model.correction.l1.no_grad();
+        }
+    }
     let mut optim = AdamConfig::new().with_epsilon(1e-8).init();
     let mut optim_tail = AdamConfig::new().with_epsilon(1e-8).init();
     // The standardization as tensors, for batches pooled through the tail during training.

@@ -408,6 +408,35 @@ fn out_of_fold_runs_predict_each_training_scene_once_and_the_gate_is_fitted_on_t
         .unwrap()
         .weights;
     assert_eq!(again.weights, after.weights);
+    // Only the output layer: PriorMLP and the first correction layer stay as they were too.
+    let out_only = RunArgs {
+        config: TrainConfig {
+            fusion_layers: gravcal_train::out_of_fold::FusionLayers::Output,
+            ..cfg(2, 1, (8, 16, 16))
+        },
+        ..fusion("output", files.clone())
+    };
+    run(&out_only).unwrap();
+    let output = gravcal_train::export::load_model_dir(&dir.path().join("output"))
+        .unwrap()
+        .weights;
+    for l in [
+        LayerId::Prior1,
+        LayerId::Prior2,
+        LayerId::Corr1,
+        LayerId::Img1,
+        LayerId::Img2,
+    ] {
+        assert_eq!(
+            output.weights[l as usize], before.weights[l as usize],
+            "{l:?}"
+        );
+        assert_eq!(output.bias[l as usize], before.bias[l as usize], "{l:?}");
+    }
+    assert_ne!(
+        output.weights[LayerId::Corr2 as usize],
+        before.weights[LayerId::Corr2 as usize]
+    );
     // A fold missing: training frames without an out-of-fold estimate, refused, nothing written.
     let e = run(&fusion("partial", files[..2].to_vec())).unwrap_err();
     assert!(e.to_string().contains("no out-of-fold prediction"), "{e}");
