@@ -382,20 +382,25 @@ fn out_of_fold_runs_predict_each_training_scene_once_and_the_gate_is_fitted_on_t
     let before = gravcal_train::export::load_model_dir(&dir.path().join("final"))
         .unwrap()
         .weights;
-    let after = gravcal_train::export::load_model_dir(&dir.path().join("fusion"))
-        .unwrap()
-        .weights;
-    for l in [LayerId::Img1, LayerId::Img2] {
-        assert_eq!(
-            after.weights[l as usize], before.weights[l as usize],
-            "{l:?}"
+    let weights_of = |out: &str| {
+        gravcal_train::export::load_model_dir(&dir.path().join(out))
+            .unwrap()
+            .weights
+    };
+    // `frozen` layers as in the final model, `trained` ones changed.
+    let check_layers = |out: &str, frozen: &[LayerId], trained: LayerId| {
+        let w = weights_of(out);
+        for &l in frozen {
+            assert_eq!(w.weights[l as usize], before.weights[l as usize], "{l:?}");
+            assert_eq!(w.bias[l as usize], before.bias[l as usize], "{l:?}");
+        }
+        assert_ne!(
+            w.weights[trained as usize],
+            before.weights[trained as usize]
         );
-        assert_eq!(after.bias[l as usize], before.bias[l as usize], "{l:?}");
-    }
-    assert_ne!(
-        after.weights[LayerId::Corr1 as usize],
-        before.weights[LayerId::Corr1 as usize]
-    );
+        w
+    };
+    let after = check_layers("fusion", &[LayerId::Img1, LayerId::Img2], LayerId::Corr1);
     let json: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(dir.path().join("fusion/manifest.json")).unwrap(),
     )
@@ -404,10 +409,7 @@ fn out_of_fold_runs_predict_each_training_scene_once_and_the_gate_is_fitted_on_t
     assert!(json["training"]["gate_from"].is_null());
     // Deterministic.
     run(&fusion("fusion2", files.clone())).unwrap();
-    let again = gravcal_train::export::load_model_dir(&dir.path().join("fusion2"))
-        .unwrap()
-        .weights;
-    assert_eq!(again.weights, after.weights);
+    assert_eq!(weights_of("fusion2").weights, after.weights);
     // Only the output layer: PriorMLP and the first correction layer stay as they were too.
     let out_only = RunArgs {
         config: TrainConfig {
@@ -417,26 +419,8 @@ fn out_of_fold_runs_predict_each_training_scene_once_and_the_gate_is_fitted_on_t
         ..fusion("output", files.clone())
     };
     run(&out_only).unwrap();
-    let output = gravcal_train::export::load_model_dir(&dir.path().join("output"))
-        .unwrap()
-        .weights;
-    for l in [
-        LayerId::Prior1,
-        LayerId::Prior2,
-        LayerId::Corr1,
-        LayerId::Img1,
-        LayerId::Img2,
-    ] {
-        assert_eq!(
-            output.weights[l as usize], before.weights[l as usize],
-            "{l:?}"
-        );
-        assert_eq!(output.bias[l as usize], before.bias[l as usize], "{l:?}");
-    }
-    assert_ne!(
-        output.weights[LayerId::Corr2 as usize],
-        before.weights[LayerId::Corr2 as usize]
-    );
+    use LayerId::{Corr1, Corr2, Img1, Img2, Prior1, Prior2};
+    check_layers("output", &[Prior1, Prior2, Corr1, Img1, Img2], Corr2);
     // A fold missing: training frames without an out-of-fold estimate, refused, nothing written.
     let e = run(&fusion("partial", files[..2].to_vec())).unwrap_err();
     assert!(e.to_string().contains("no out-of-fold prediction"), "{e}");
