@@ -483,6 +483,24 @@ pub fn train(
         out_of_fold::check_disjoint(p, &val_set, "validation")?;
         out_of_fold::check_disjoint(p, &test_set, "test")?;
     }
+    // --fusion-from: each training frame's image estimate in the fusion is its out-of-fold
+    // one (matched on the labels, before any feature is pooled).
+    let fusion_img = match &cfg.fusion_from {
+        Some(p) => {
+            let img = out_of_fold::image_estimates(p, &train_set)?;
+            writeln!(
+                log,
+                "fusion trained on {} out-of-fold image estimates of {} scenes ({} files); backbone tail and image head frozen, trained: {:?}",
+                img.len(),
+                out_of_fold::scene_set(&p.frames).len(),
+                p.files.len(),
+                cfg.fusion_layers
+            )
+            .ok();
+            Some(img)
+        }
+        None => None,
+    };
     let plain = Device::flex();
     let device = plain.clone().autodiff();
     // Fine-tuning: the activations stay as they are (channels-last) and every evaluation
@@ -498,26 +516,11 @@ pub fn train(
         test_set = acts.pooled(&tail0, &raw[2], &plain);
         tail_state = Some((acts, raw, TailModel::from_host(base, &device)?));
     }
-    // --fusion-from: the tail and the image head stay as loaded, so the pooled features above
-    // are final and the tail is not run again; each training frame's image estimate in the
-    // fusion is its out-of-fold one.
-    let fusion_img = match &cfg.fusion_from {
-        Some(p) => {
-            tail_state = None;
-            let img = out_of_fold::image_estimates(p, &train_set)?;
-            writeln!(
-                log,
-                "fusion trained on {} out-of-fold image estimates of {} scenes ({} files); backbone tail and image head frozen, trained: {:?}",
-                img.len(),
-                out_of_fold::scene_set(&p.frames).len(),
-                p.files.len(),
-                cfg.fusion_layers
-            )
-            .ok();
-            Some(img)
-        }
-        None => None,
-    };
+    // --fusion-from: the tail and the image head stay as loaded, so the features pooled above
+    // are final and the tail is not run again.
+    if fusion_img.is_some() {
+        tail_state = None;
+    }
     let c = train_set.c;
     let summary = DataSummary {
         train_frames: train_set.len(),
