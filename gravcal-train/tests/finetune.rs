@@ -238,3 +238,81 @@ fn a_tail_dataset_without_a_test_split_trains() {
     assert_eq!(m.data.test_frames, 0);
     assert!(m.data.train_frames > 0 && m.data.val_frames > 0);
 }
+
+#[test]
+fn the_gate_trained_out_of_fold_on_a_tail_keeps_the_tail_and_the_image_head() {
+    use gravcal_nostd::blob::LayerId;
+    use gravcal_train::out_of_fold::{Fold, FusionLayers, PREDICTIONS_FILE};
+    let Some(net) = lite0() else { return };
+    let (dir, data) = block14_dataset();
+    let base = |out: &str, config: TrainConfig| RunArgs {
+        dataset: data.clone(),
+        out: dir.path().join(out),
+        init: None,
+        config,
+        calibration_frames: usize::MAX,
+        command_line: "test".into(),
+        echo: false,
+        gate_from: Vec::new(),
+        fusion_from: Vec::new(),
+    };
+    let config = TrainConfig {
+        epochs: 1,
+        batch: 8,
+        lr_heads: 1e-3,
+        lr_backbone: 1e-5,
+        seed: 4,
+        ..TrainConfig::default()
+    };
+    let mut files = Vec::new();
+    for k in 1..=3 {
+        let fold = TrainConfig {
+            hold_out_fold: Some(Fold { k, n: 3 }),
+            ..config.clone()
+        };
+        run(&base(&format!("fold{k}"), fold)).unwrap();
+        files.push(dir.path().join(format!("fold{k}")).join(PREDICTIONS_FILE));
+    }
+    let final_m = run(&base("final", config.clone())).unwrap();
+    let stage = TrainConfig {
+        fusion_layers: FusionLayers::Output,
+        ..config.clone()
+    };
+    let m = run(&RunArgs {
+        init: Some(dir.path().join("final")),
+        fusion_from: files,
+        ..base("stage", stage)
+    })
+    .unwrap();
+    // The frozen tail is written as it was loaded, and the manifest pins the same graph.
+    let tail = |out: &str| {
+        let p = dir.path().join(out).join(TAIL_FILE);
+        BackboneTail::from_safetensors(&std::fs::read(&p).unwrap(), &net, &p).unwrap()
+    };
+    assert_eq!(tail("stage"), tail("final"));
+    assert_eq!(m.backbone.sha256, final_m.backbone.sha256);
+    let weights = |out: &str| {
+        gravcal_train::export::load_model_dir(&dir.path().join(out))
+            .unwrap()
+            .weights
+    };
+    let (before, after) = (weights("final"), weights("stage"));
+    for l in [
+        LayerId::Prior2,
+        LayerId::Corr1,
+        LayerId::Img1,
+        LayerId::Img2,
+    ] {
+        assert_eq!(
+            after.weights[l as usize], before.weights[l as usize],
+            "{l:?}"
+        );
+    }
+    assert_ne!(
+        after.weights[LayerId::Corr2 as usize],
+        before.weights[LayerId::Corr2 as usize]
+    );
+    // The host runs the result like any fine-tuned model.
+    let model = gravcal_host::model::Model::load(&dir.path().join("stage")).unwrap();
+    assert_eq!(model.feature_dim(), 1280);
+}
