@@ -6,8 +6,9 @@
 //! `h₁,₂ ← s_δ · h₁,₂` (shrinks the residual rotation; `s_δ = 0` gives `g_corr = g_prior`) and
 //! `h₃ ← s_τ · h₃ + b_τ` (temperature and bias of the τ logit). The grid search picks the
 //! lowest mean fused validation error among the settings that are **not worse than the prior in
-//! any prior-error bin below [`GOOD_PRIOR_DEG`]**; `s_δ = 0, b_τ = −30` (the prior itself) is
-//! always in the grid, so a feasible setting always exists. All three fold exactly into the last
+//! any prior-error bin below [`GOOD_PRIOR_DEG`]**; [`GateCalibration::PRIOR_ONLY`] (`s_δ = 0,
+//! s_τ = 0, b_τ = −30`: the prior itself, whatever the logits) ends the grid, so a feasible
+//! setting always exists. All three fold exactly into the last
 //! correction layer (rows scaled, bias shifted), so the exported blob needs nothing new.
 //!
 //! "Not worse" is judged with a margin for the scenes that were not seen: a bin's mean
@@ -55,6 +56,12 @@ impl GateCalibration {
         delta_scale: 1.0,
         tau_scale: 1.0,
         tau_bias: 0.0,
+    };
+    /// The prior itself: no correction, the gate shut whatever the logits (`τ = σ(−30)`).
+    pub const PRIOR_ONLY: GateCalibration = GateCalibration {
+        delta_scale: 0.0,
+        tau_scale: 0.0,
+        tau_bias: -30.0,
     };
 
     /// Applied to raw correction-head outputs.
@@ -170,19 +177,24 @@ fn feasible(bins: &[BinMargin]) -> bool {
 }
 
 /// The settings [`fit`] tries after the identity, in the order it tries them (the first of
-/// equal means wins): `s_δ` ∈ {1, ½, 0} × `s_τ` ∈ {1, ½, 2} × `b_τ` ∈ {−8, −7.5, …, 4} ∪ {−30}.
+/// equal means wins): `s_δ` ∈ {1, ½, 0} × `s_τ` ∈ {1, ½, 2} × `b_τ` ∈ {−8, −7.5, …, 4} ∪ {−30},
+/// then [`GateCalibration::PRIOR_ONLY`] (feasible even where the τ logits are so large that
+/// `b_τ = −30` does not close the gate).
 fn grid() -> impl Iterator<Item = GateCalibration> {
     let biases = (-16..=8).map(|b| b as f32 * 0.5).chain([-30.0f32]);
-    [1.0f32, 0.5, 0.0].into_iter().flat_map(move |delta_scale| {
-        let biases = biases.clone();
-        [1.0f32, 0.5, 2.0].into_iter().flat_map(move |tau_scale| {
-            biases.clone().map(move |tau_bias| GateCalibration {
-                delta_scale,
-                tau_scale,
-                tau_bias,
+    [1.0f32, 0.5, 0.0]
+        .into_iter()
+        .flat_map(move |delta_scale| {
+            let biases = biases.clone();
+            [1.0f32, 0.5, 2.0].into_iter().flat_map(move |tau_scale| {
+                biases.clone().map(move |tau_bias| GateCalibration {
+                    delta_scale,
+                    tau_scale,
+                    tau_bias,
+                })
             })
         })
-    })
+        .chain([GateCalibration::PRIOR_ONLY])
 }
 
 /// Grid search on validation frames (see the module docs).
@@ -438,5 +450,38 @@ mod tests {
         let z0 = fit_with_margin(&f, &r, 0.0);
         assert_eq!(z0.chosen, best.1);
         assert!((z0.after_mean_deg - best.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn saturated_logits_still_get_a_feasible_setting_the_prior_itself() {
+        // Every frame's image estimate is 90° off and its τ logit so large that no bias of the
+        // grid closes the gate: only the prior itself is not worse than the prior.
+        let (mut f, mut r) = one_bad_scene();
+        for i in 0..f.len() {
+            r.corr_logits[i] = [500.0, -500.0, 1.0e4];
+            r.img_raw[i] = [1.0, 0.0, 0.0];
+        }
+        f.tau_star.iter_mut().for_each(|t| *t = 0.0);
+        let fit = fit(&f, &r);
+        assert!(!fit.identity_feasible);
+        assert_eq!(fit.chosen, GateCalibration::PRIOR_ONLY);
+        let prior_mean = crate::metrics::mean(&f.prior_err_deg);
+        assert!(fit.after_mean_deg.is_finite());
+        assert!((fit.after_mean_deg - prior_mean).abs() < 1e-3, "{fit:?}");
+        // Folded into the weights it is exactly that: δ and τ rows zero, the τ bias −30.
+        let w = HeadsWeights {
+            dims: gravcal_nostd::blob::Dims {
+                features: 2,
+                prior_hidden: 1,
+                corr_hidden: 2,
+                img_hidden: 1,
+            },
+            weights: std::array::from_fn(|_| vec![0.7; 6]),
+            bias: std::array::from_fn(|_| vec![0.3; 3]),
+        };
+        let folded = GateCalibration::PRIOR_ONLY.fold(&w);
+        let i = LayerId::Corr2 as usize;
+        assert!(folded.weights[i].iter().all(|&v| v == 0.0));
+        assert_eq!(folded.bias[i], vec![0.0, 0.0, -30.0]);
     }
 }
