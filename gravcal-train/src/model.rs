@@ -153,9 +153,33 @@ impl GravCalModel {
 
     /// Runs the heads and the fusion on features `[B, C]` and priors `[B, 3]`.
     pub fn forward(&self, f: Tensor<2>, g_prior: Tensor<2>, variant: Variant) -> Forward {
-        let f_tilde = self.prior.film(g_prior.clone(), f.clone());
+        let (img_raw, g_img) = self.image.forward(f.clone());
+        self.forward_given_image(f, g_prior, img_raw, g_img, variant)
+    }
+
+    /// [`Self::forward`] with the image estimate `g_img` `[B, 3]` given instead of computed
+    /// (the out-of-fold gate stage, `crate::out_of_fold`): the image head does not run, and
+    /// `img_raw` is `g_img`.
+    pub fn forward_with_image(
+        &self,
+        f: Tensor<2>,
+        g_prior: Tensor<2>,
+        g_img: Tensor<2>,
+        variant: Variant,
+    ) -> Forward {
+        self.forward_given_image(f, g_prior, g_img.clone(), g_img, variant)
+    }
+
+    fn forward_given_image(
+        &self,
+        f: Tensor<2>,
+        g_prior: Tensor<2>,
+        img_raw: Tensor<2>,
+        g_img: Tensor<2>,
+        variant: Variant,
+    ) -> Forward {
+        let f_tilde = self.prior.film(g_prior.clone(), f);
         let corr = self.correction.forward(f_tilde);
-        let (img_raw, g_img) = self.image.forward(f);
         let g_corr = apply_correction(g_prior, corr.delta_x.clone(), corr.delta_y.clone());
         let (tau, g_pred) = match variant {
             Variant::Fused => (

@@ -18,7 +18,7 @@ use crate::error::TrainError;
 use crate::gate_calibration::{self, CalibrationFit, GateCalibration};
 use crate::loss::loss;
 use crate::metrics::{RawOutputs, Scores, run_heads, score};
-use crate::model::{GravCalModel, Variant, default_dims, fuse, init_weights};
+use crate::model::{GravCalModel, Variant, default_dims, init_weights};
 use crate::out_of_fold::{self, Fold, FusionLayers, Predictions};
 use crate::weight_average::WeightAverage;
 use burn::optim::{AdamConfig, GradientsParams};
@@ -633,17 +633,19 @@ pub fn train(
                 }
                 None => b.features,
             };
-            let mut fw = model.forward(features, b.prior, Variant::Fused);
-            let lambda_img = match &fusion_img {
-                // The out-of-fold estimate in place of the image head's: nothing of the loss
-                // depends on the image head any more, so it gets no gradient.
+            let (fw, lambda_img) = match &fusion_img {
+                // The out-of-fold estimate in place of the image head's, which does not run:
+                // nothing of the loss depends on it, and L_img is off.
                 Some(img) => {
                     let v: Vec<f32> = chunk.iter().flat_map(|&i| img[i]).collect();
-                    fw.g_img = Tensor::from_data(TensorData::new(v, [chunk.len(), 3]), &device);
-                    fw.g_pred = fuse(fw.tau.clone(), fw.g_img.clone(), fw.g_corr.clone());
-                    0.0
+                    let g_img = Tensor::from_data(TensorData::new(v, [chunk.len(), 3]), &device);
+                    let fw = model.forward_with_image(features, b.prior, g_img, Variant::Fused);
+                    (fw, 0.0)
                 }
-                None => cfg.lambda_img,
+                None => (
+                    model.forward(features, b.prior, Variant::Fused),
+                    cfg.lambda_img,
+                ),
             };
             let l = loss(&fw, b.gt, b.tau_star, lambda_img);
             let total = l.total.clone().into_scalar::<f32>();
