@@ -68,6 +68,11 @@ struct Cli {
     /// 0.998) and validate, choose the best epoch and export with the averaged weights.
     #[arg(long, value_name = "DECAY")]
     ema: Option<f64>,
+    /// Stochastic weight averaging: from the start of epoch E on, validate, choose the best
+    /// epoch and export with the uniform average of the weights after every step since then
+    /// (earlier epochs with the raw weights).
+    #[arg(long, value_name = "E", conflicts_with = "ema")]
+    swa_from: Option<usize>,
     /// The gate calibration's margin for unseen scenes: each good-prior bin's mean of
     /// fused − prior plus Z scene-clustered standard errors must be ≤ 0 (0: the mean alone).
     #[arg(long, value_name = "Z", default_value_t = gravcal_train::gate_calibration::MARGIN_Z)]
@@ -106,7 +111,7 @@ struct Cli {
     #[arg(long, value_name = "MODEL_DIR", conflicts_with_all = [
         "epochs", "batch", "lr_heads", "lr_backbone", "seed", "spatial_neck", "init",
         "finetune_frames", "hidden", "no_standardize", "no_gate_calibration", "lambda_img", "ema",
-        "stop_after", "gate_margin", "hold_out_fold", "gate_from", "fusion_from",
+        "swa_from", "stop_after", "gate_margin", "hold_out_fold", "gate_from", "fusion_from",
     ])]
     requantize: Option<PathBuf>,
 }
@@ -171,6 +176,7 @@ fn main() -> ExitCode {
             neck_channels: cli.spatial_neck,
             lambda_img: cli.lambda_img,
             ema: cli.ema,
+            swa_from: cli.swa_from,
             stop_after: cli.stop_after,
             gate_margin_z: cli.gate_margin,
             hold_out_fold: cli.hold_out_fold,

@@ -72,6 +72,11 @@ pub struct TrainConfig {
     /// the validation, the best epoch and the export use the averaged weights
     /// ([`crate::weight_average`]). `None`: the raw weights.
     pub ema: Option<f64>,
+    /// Stochastic weight averaging: from the start of this epoch (1-based) on, a uniform
+    /// average of the weights after every step ([`crate::weight_average`]); the epochs from
+    /// then on are validated, chosen and exported with it, the earlier ones with the raw
+    /// weights. Excludes `ema`. `None`: off.
+    pub swa_from: Option<usize>,
     /// Train only the first N epochs of the `epochs`-epoch schedule (the learning rate follows
     /// the full cosine schedule); the best epoch is chosen among those trained. `None`: all.
     pub stop_after: Option<usize>,
@@ -128,6 +133,7 @@ impl Default for TrainConfig {
             neck_channels: None,
             lambda_img: crate::loss::LAMBDA_IMG,
             ema: None,
+            swa_from: None,
             stop_after: None,
             gate_margin_z: gate_calibration::MARGIN_Z,
             hold_out_fold: None,
@@ -400,6 +406,14 @@ pub fn train(
             cfg.ema.unwrap_or_default()
         )));
     }
+    if let Some(e) = cfg.swa_from {
+        let trained = cfg.stop_after.unwrap_or(cfg.epochs);
+        if cfg.ema.is_some() || !(1..=trained).contains(&e) {
+            return Err(TrainError::Config(format!(
+                "swa-from must be an epoch in 1..={trained} (the epochs trained) and excludes ema, got {e}"
+            )));
+        }
+    }
     if !(cfg.lambda_img.is_finite() && cfg.lambda_img >= 0.0) {
         return Err(TrainError::Config(format!(
             "lambda-img must be finite and >= 0, got {}",
@@ -618,6 +632,13 @@ pub fn train(
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
         );
         bar.set_message(format!("{}/{}", epoch + 1, cfg.epochs));
+        if cfg.swa_from == Some(epoch + 1) {
+            let tail = host_tail(finetune.as_ref(), &tail_state);
+            average = Some(WeightAverage::uniform(
+                &model.valid().to_weights(),
+                tail.as_ref(),
+            ));
+        }
         let lr_start = cosine_lr(cfg.lr_heads, step, total_steps);
         let order = shuffled(train_set.len(), cfg.seed, epoch);
         let (mut loss_sum, mut main_sum, mut seen, mut skipped) = (0.0f64, 0.0f64, 0usize, 0);
@@ -674,7 +695,8 @@ pub fn train(
         }
         bar.finish_and_clear();
 
-        // With --ema the epoch is judged (and kept) by the averaged weights.
+        // With --ema (or --swa-from, from its epoch on) the epoch is judged (and kept) by the
+        // averaged weights.
         let (valid, w, tail_w) = match &average {
             Some(avg) => (
                 GravCalModel::from_weights(avg.heads(), &plain),

@@ -1,5 +1,8 @@
-//! An exponential moving average of the trained weights (heads and, when fine-tuning, the
-//! backbone tail), updated after every optimizer step (`gravcal-train --ema DECAY`).
+//! A running average of the trained weights (heads and, when fine-tuning, the backbone tail),
+//! updated after every optimizer step: exponential (`gravcal-train --ema DECAY`) or uniform
+//! from the start of an epoch on (`gravcal-train --swa-from EPOCH`: stochastic weight
+//! averaging, dense as in SWAD, Cha et al. 2021, which found such averages generalize better to
+//! unseen domains — here, unseen scenes).
 //!
 //! With `--ema` the per-epoch validation, the best-epoch choice and the exported model use the
 //! averaged weights; training itself goes on from the raw ones. The decay is warmed up as
@@ -7,14 +10,25 @@
 //! dominated by the initial weights. The warm-up stays below a cap `d` for the first
 //! `(10d − 1) / (1 − d)` updates (4 490 for 0.998): until then the average weighs update `s` by
 //! about `((s + 10) / (t + 10))^9`, an average over roughly the last tenth of the updates.
+//! The uniform average weighs its starting weights and every update since equally: decay
+//! `(1 + t) / (2 + t)` after `t` updates.
 
 use gravcal_host::backbone::finetuned_tail::BackboneTail;
 use gravcal_host::heads_blob::HeadsWeights;
 
+/// How the running average weighs the steps.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Schedule {
+    /// Exponential with this (warmed-up) decay.
+    Exponential(f64),
+    /// Every step since the start equally.
+    Uniform,
+}
+
 /// The running average.
 #[derive(Clone, Debug)]
 pub struct WeightAverage {
-    decay: f64,
+    schedule: Schedule,
     updates: u64,
     heads: HeadsWeights,
     tail: Option<BackboneTail>,
@@ -27,20 +41,36 @@ fn lerp(avg: &mut [f32], x: &[f32], a: f32) {
 }
 
 impl WeightAverage {
-    /// Starts at these weights. `decay` in `(0, 1)`.
+    /// An exponential average starting at these weights. `decay` in `(0, 1)`.
     pub fn new(decay: f64, heads: &HeadsWeights, tail: Option<&BackboneTail>) -> Self {
         WeightAverage {
-            decay,
+            schedule: Schedule::Exponential(decay),
             updates: 0,
             heads: heads.clone(),
             tail: tail.cloned(),
         }
     }
 
+    /// A uniform average of these weights and of every update from now on.
+    pub fn uniform(heads: &HeadsWeights, tail: Option<&BackboneTail>) -> Self {
+        WeightAverage {
+            schedule: Schedule::Uniform,
+            ..WeightAverage::new(0.5, heads, tail)
+        }
+    }
+
     /// The decay used by the next update.
     pub fn current_decay(&self) -> f64 {
         let t = self.updates as f64;
-        self.decay.min((1.0 + t) / (10.0 + t))
+        match self.schedule {
+            Schedule::Exponential(d) => d.min((1.0 + t) / (10.0 + t)),
+            Schedule::Uniform => (1.0 + t) / (2.0 + t),
+        }
+    }
+
+    /// Updates so far.
+    pub fn updates(&self) -> u64 {
+        self.updates
     }
 
     /// One update toward the weights after an optimizer step. The shapes must be those the
@@ -107,5 +137,21 @@ mod tests {
         let w = avg.heads().weights[5][1];
         assert!((w - 2.0).abs() < 1e-4, "{w}");
         assert!((avg.heads().bias[3][0] - 2.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn uniform_average_weighs_every_step_equally() {
+        let mut avg = WeightAverage::uniform(&heads(0.0), None);
+        for v in 1..=9 {
+            avg.update(&heads(v as f32), None);
+        }
+        // (0 + 1 + ... + 9) / 10
+        assert_eq!(avg.updates(), 9);
+        for w in avg.heads().weights.iter().chain(&avg.heads().bias) {
+            for &x in w {
+                assert!((x - 4.5).abs() < 1e-5, "{x}");
+            }
+        }
+        assert!((avg.current_decay() - 10.0 / 11.0).abs() < 1e-12);
     }
 }

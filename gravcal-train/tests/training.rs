@@ -73,6 +73,39 @@ fn weight_average_trains_deterministically_and_differs_from_the_raw_weights() {
 }
 
 #[test]
+fn swa_averages_from_its_epoch_on_and_leaves_training_itself_unchanged() {
+    let dir = tempfile::tempdir().unwrap();
+    gravcal_train::synthetic::make_dataset(dir.path(), 10, 40, 64, 1).unwrap();
+    let ds = Dataset::open(dir.path(), None).unwrap();
+    let mut c = cfg(3, 7, (16, 32, 32));
+    c.calibrate_gate = false;
+    let raw = train(&ds, &c, &mut Vec::new()).unwrap();
+    c.swa_from = Some(2);
+    let a = train(&ds, &c, &mut Vec::new()).unwrap();
+    let b = train(&ds, &c, &mut Vec::new()).unwrap();
+    assert_eq!(a.weights.weights, b.weights.weights);
+    assert_eq!(a.history.len(), 3);
+    for (e, (s, r)) in a.history.iter().zip(&raw.history).enumerate() {
+        // Training goes on from the raw weights: the same training loss at every epoch.
+        assert_eq!(s.train_loss, r.train_loss, "epoch {}", e + 1);
+        // Epoch 1 is judged with the raw weights, epochs 2-3 with the average.
+        if e == 0 {
+            assert_eq!(s.val_loss, r.val_loss);
+        } else {
+            assert_ne!(s.val_loss, r.val_loss, "epoch {}", e + 1);
+        }
+    }
+    assert!(a.weights.weights.iter().flatten().all(|w| w.is_finite()));
+    assert_val_loss_lowered(&a, "uniformly averaged weights");
+    for (bad, ema) in [(0, None), (4, None), (2, Some(0.99))] {
+        c.swa_from = Some(bad);
+        c.ema = ema;
+        let e = train(&ds, &c, &mut Vec::new()).unwrap_err().to_string();
+        assert!(e.contains("swa-from"), "{e}");
+    }
+}
+
+#[test]
 fn stop_after_trains_the_first_epochs_of_the_full_schedule() {
     let dir = tempfile::tempdir().unwrap();
     gravcal_train::synthetic::make_dataset(dir.path(), 10, 40, 64, 1).unwrap();
