@@ -8,7 +8,7 @@ use gravcal_train::export::{
 };
 use gravcal_train::requantize::requantize;
 use gravcal_train::run::{RunArgs, run};
-use gravcal_train::train::{TrainConfig, train};
+use gravcal_train::train::{TrainConfig, TrainOutcome, train};
 
 fn cfg(epochs: usize, seed: u64, hidden: (usize, usize, usize)) -> TrainConfig {
     TrainConfig {
@@ -20,7 +20,16 @@ fn cfg(epochs: usize, seed: u64, hidden: (usize, usize, usize)) -> TrainConfig {
     }
 }
 
-fn assert_val_loss_lowered(out: &gravcal_train::train::TrainOutcome, what: &str) {
+/// The synthetic dataset of the short runs (10 sessions of 40 frames, 64 features); the
+/// folder lives as long as the returned guard.
+fn tiny_dataset() -> (tempfile::TempDir, Dataset) {
+    let dir = tempfile::tempdir().unwrap();
+    gravcal_train::synthetic::make_dataset(dir.path(), 10, 40, 64, 1).unwrap();
+    let ds = Dataset::open(dir.path(), None).unwrap();
+    (dir, ds)
+}
+
+fn assert_val_loss_lowered(out: &TrainOutcome, what: &str) {
     let last = out.history.last().unwrap();
     assert!(
         last.val_loss < out.initial_val_loss,
@@ -32,9 +41,7 @@ fn assert_val_loss_lowered(out: &gravcal_train::train::TrainOutcome, what: &str)
 
 #[test]
 fn short_run_lowers_validation_loss_and_is_deterministic() {
-    let dir = tempfile::tempdir().unwrap();
-    gravcal_train::synthetic::make_dataset(dir.path(), 10, 40, 64, 1).unwrap();
-    let ds = Dataset::open(dir.path(), None).unwrap();
+    let (_dir, ds) = tiny_dataset();
     let c = cfg(2, 7, (16, 32, 32));
     let mut log = Vec::new();
     let a = train(&ds, &c, &mut log).unwrap();
@@ -46,20 +53,30 @@ fn short_run_lowers_validation_loss_and_is_deterministic() {
     assert_ne!(a.weights.weights, d.weights.weights);
 }
 
+/// A short run with raw weights, then twice with `average` applied to its config: returns the
+/// config, the raw run and the averaged one, having checked that the averaged run is
+/// deterministic and finite.
+fn raw_and_averaged(
+    ds: &Dataset,
+    epochs: usize,
+    average: impl Fn(&mut TrainConfig),
+) -> (TrainConfig, TrainOutcome, TrainOutcome) {
+    let mut c = cfg(epochs, 7, (16, 32, 32));
+    c.calibrate_gate = false;
+    let raw = train(ds, &c, &mut Vec::new()).unwrap();
+    average(&mut c);
+    let a = train(ds, &c, &mut Vec::new()).unwrap();
+    let b = train(ds, &c, &mut Vec::new()).unwrap();
+    assert_eq!(a.weights.weights, b.weights.weights);
+    assert!(a.weights.weights.iter().flatten().all(|w| w.is_finite()));
+    (c, raw, a)
+}
+
 #[test]
 fn weight_average_trains_deterministically_and_differs_from_the_raw_weights() {
-    let dir = tempfile::tempdir().unwrap();
-    gravcal_train::synthetic::make_dataset(dir.path(), 10, 40, 64, 1).unwrap();
-    let ds = Dataset::open(dir.path(), None).unwrap();
-    let mut c = cfg(2, 7, (16, 32, 32));
-    c.calibrate_gate = false;
-    let raw = train(&ds, &c, &mut Vec::new()).unwrap();
-    c.ema = Some(0.99);
-    let a = train(&ds, &c, &mut Vec::new()).unwrap();
-    let b = train(&ds, &c, &mut Vec::new()).unwrap();
-    assert_eq!(a.weights.weights, b.weights.weights);
+    let (_dir, ds) = tiny_dataset();
+    let (mut c, raw, a) = raw_and_averaged(&ds, 2, |c| c.ema = Some(0.99));
     assert_ne!(a.weights.weights, raw.weights.weights);
-    assert!(a.weights.weights.iter().flatten().all(|w| w.is_finite()));
     assert_val_loss_lowered(&a, "averaged weights");
     for bad in [0.0, 1.0, -0.5, f64::NAN] {
         c.ema = Some(bad);
@@ -74,16 +91,8 @@ fn weight_average_trains_deterministically_and_differs_from_the_raw_weights() {
 
 #[test]
 fn swa_averages_from_its_epoch_on_and_leaves_training_itself_unchanged() {
-    let dir = tempfile::tempdir().unwrap();
-    gravcal_train::synthetic::make_dataset(dir.path(), 10, 40, 64, 1).unwrap();
-    let ds = Dataset::open(dir.path(), None).unwrap();
-    let mut c = cfg(3, 7, (16, 32, 32));
-    c.calibrate_gate = false;
-    let raw = train(&ds, &c, &mut Vec::new()).unwrap();
-    c.swa_from = Some(2);
-    let a = train(&ds, &c, &mut Vec::new()).unwrap();
-    let b = train(&ds, &c, &mut Vec::new()).unwrap();
-    assert_eq!(a.weights.weights, b.weights.weights);
+    let (_dir, ds) = tiny_dataset();
+    let (mut c, raw, a) = raw_and_averaged(&ds, 3, |c| c.swa_from = Some(2));
     assert_eq!(a.history.len(), 3);
     for (e, (s, r)) in a.history.iter().zip(&raw.history).enumerate() {
         // Training goes on from the raw weights: the same training loss at every epoch.
@@ -95,7 +104,6 @@ fn swa_averages_from_its_epoch_on_and_leaves_training_itself_unchanged() {
             assert_ne!(s.val_loss, r.val_loss, "epoch {}", e + 1);
         }
     }
-    assert!(a.weights.weights.iter().flatten().all(|w| w.is_finite()));
     assert_val_loss_lowered(&a, "uniformly averaged weights");
     for (bad, ema) in [(0, None), (4, None), (2, Some(0.99))] {
         c.swa_from = Some(bad);
@@ -107,9 +115,7 @@ fn swa_averages_from_its_epoch_on_and_leaves_training_itself_unchanged() {
 
 #[test]
 fn stop_after_trains_the_first_epochs_of_the_full_schedule() {
-    let dir = tempfile::tempdir().unwrap();
-    gravcal_train::synthetic::make_dataset(dir.path(), 10, 40, 64, 1).unwrap();
-    let ds = Dataset::open(dir.path(), None).unwrap();
+    let (_dir, ds) = tiny_dataset();
     let mut c = cfg(4, 7, (16, 32, 32));
     c.calibrate_gate = false;
     let full = train(&ds, &c, &mut Vec::new()).unwrap();
