@@ -43,19 +43,20 @@ fn lerp(avg: &mut [f32], x: &[f32], a: f32) {
 impl WeightAverage {
     /// An exponential average starting at these weights. `decay` in `(0, 1)`.
     pub fn new(decay: f64, heads: &HeadsWeights, tail: Option<&BackboneTail>) -> Self {
-        WeightAverage {
-            schedule: Schedule::Exponential(decay),
-            updates: 0,
-            heads: heads.clone(),
-            tail: tail.cloned(),
-        }
+        Self::start(Schedule::Exponential(decay), heads, tail)
     }
 
     /// A uniform average of these weights and of every update from now on.
     pub fn uniform(heads: &HeadsWeights, tail: Option<&BackboneTail>) -> Self {
+        Self::start(Schedule::Uniform, heads, tail)
+    }
+
+    fn start(schedule: Schedule, heads: &HeadsWeights, tail: Option<&BackboneTail>) -> Self {
         WeightAverage {
-            schedule: Schedule::Uniform,
-            ..WeightAverage::new(0.5, heads, tail)
+            schedule,
+            updates: 0,
+            heads: heads.clone(),
+            tail: tail.cloned(),
         }
     }
 
