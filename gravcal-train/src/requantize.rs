@@ -11,6 +11,7 @@ use crate::data::Frames;
 use crate::error::TrainError;
 use crate::export::{calibration_samples, int8_parity, load_model_dir, quantize_int8};
 use gravcal_host::dataset::{Dataset, Split};
+use gravcal_host::heads_blob::HeadsWeights;
 use std::io::Write;
 use std::path::Path;
 
@@ -35,7 +36,37 @@ pub fn requantize(
     let loaded = load_model_dir(model)?;
     let mut manifest = loaded.manifest;
     let w = loaded.weights;
-    let ds = Dataset::open(dataset, Some(&[Split::Train, Split::Val]))?;
+    let ds = open_model_features(model, dataset, &manifest, &w, &[Split::Train, Split::Val])?;
+    let raw_val = Frames::from_dataset(&ds, &ds.split_indices(Split::Val))?;
+    let q = int8_export(&w, &manifest, &ds, &raw_val, calibration_frames)?;
+    manifest["quantization"] = q.quantization;
+    manifest["int8_vs_f32"] = q.int8_vs_f32;
+    manifest["requantized"] = serde_json::json!({
+        "command_line": command_line,
+        "dataset_backbone_sha256": ds.meta.backbone_sha256,
+        "calibration_frames": q.calibration_frames,
+        "validation_frames": raw_val.len(),
+    });
+    replace_model_files(model, out, &manifest, &[(INT8_FILE, &q.blob)])?;
+    Ok(Requantized {
+        manifest,
+        int8_blob: q.blob,
+    })
+}
+
+/// The int8 blob file of a model folder.
+pub(crate) const INT8_FILE: &str = "heads_int8.gchd";
+
+/// Opens `dataset` (the `splits` of it) after checking that its features are the pooled
+/// features of `model`'s own backbone (sha256 and `C` of `manifest` and `w`).
+pub(crate) fn open_model_features(
+    model: &Path,
+    dataset: &Path,
+    manifest: &serde_json::Value,
+    w: &HeadsWeights,
+    splits: &[Split],
+) -> Result<Dataset, TrainError> {
+    let ds = Dataset::open(dataset, Some(splits))?;
     let want = manifest
         .pointer("/backbone/sha256")
         .and_then(|v| v.as_str())
@@ -56,6 +87,31 @@ pub fn requantize(
             ),
         });
     }
+    Ok(ds)
+}
+
+/// An int8 blob of deployable weights and what the manifest says about it.
+pub(crate) struct Int8Export {
+    /// The blob.
+    pub blob: Vec<u8>,
+    /// `quantization` of the manifest.
+    pub quantization: serde_json::Value,
+    /// `int8_vs_f32` of the manifest (on `raw_val`; null when it is empty).
+    pub int8_vs_f32: serde_json::Value,
+    /// Frames the activation scales were calibrated on.
+    pub calibration_frames: usize,
+}
+
+/// Quantizes `w` as the export does: activation scales from up to `calibration_frames` frames
+/// of `ds`'s train split (the model's `--finetune-frames` first ones where it had that), drawn
+/// with the model's training seed; int8 vs f32 on `raw_val`.
+pub(crate) fn int8_export(
+    w: &HeadsWeights,
+    manifest: &serde_json::Value,
+    ds: &Dataset,
+    raw_val: &Frames,
+    calibration_frames: usize,
+) -> Result<Int8Export, TrainError> {
     let seed = manifest
         .pointer("/training/seed")
         .and_then(|v| v.as_u64())
@@ -67,43 +123,50 @@ pub fn requantize(
     {
         train_idx.truncate(n as usize);
     }
-    let raw_train = Frames::from_dataset(&ds, &train_idx)?;
+    let raw_train = Frames::from_dataset(ds, &train_idx)?;
     if raw_train.is_empty() {
         return Err(TrainError::BadDataset {
             path: ds.root.clone(),
-            message: "no training frames to calibrate on".into(),
+            message: "no training frames to calibrate the int8 activation scales on".into(),
         });
     }
-    let raw_val = Frames::from_dataset(&ds, &ds.split_indices(Split::Val))?;
     let samples = calibration_samples(&raw_train, calibration_frames, seed);
-    let (qb, quant) = quantize_int8(&w, &samples)?;
+    let (blob, quant) = quantize_int8(w, &samples)?;
     let parity = if raw_val.is_empty() {
         None
     } else {
         Some(int8_parity(
             &w.to_f32_blob()?,
-            &qb,
-            &calibration_samples(&raw_val, usize::MAX, 1),
+            &blob,
+            &calibration_samples(raw_val, usize::MAX, 1),
         )?)
     };
-    let json = |e: serde_json::Error| TrainError::Config(e.to_string());
-    manifest["quantization"] = as_written(&quant)?;
-    manifest["int8_vs_f32"] = as_written(&parity)?;
-    manifest["requantized"] = serde_json::json!({
-        "command_line": command_line,
-        "dataset_backbone_sha256": ds.meta.backbone_sha256,
-        "calibration_frames": samples.len(),
-        "validation_frames": raw_val.len(),
-    });
-    let text = serde_json::to_string_pretty(&manifest).map_err(json)?;
+    Ok(Int8Export {
+        blob,
+        quantization: as_written(&quant)?,
+        int8_vs_f32: as_written(&parity)?,
+        calibration_frames: samples.len(),
+    })
+}
+
+/// Writes `out` as a whole (atomically; `out` may be `model`): every file of `model` except
+/// `manifest.json` and the `replace`d ones copied, then those and `manifest`.
+pub(crate) fn replace_model_files(
+    model: &Path,
+    out: &Path,
+    manifest: &serde_json::Value,
+    replace: &[(&str, &[u8])],
+) -> Result<(), TrainError> {
+    let text =
+        serde_json::to_string_pretty(manifest).map_err(|e| TrainError::Config(e.to_string()))?;
     // Read everything to keep before the folder is replaced (`out` may be `model`).
     let mut keep = Vec::new();
     for entry in std::fs::read_dir(model).map_err(|e| TrainError::io(model, e))? {
         let entry = entry.map_err(|e| TrainError::io(model, e))?;
         let name = entry.file_name();
         if !entry.file_type().is_ok_and(|t| t.is_file())
-            || name == "heads_int8.gchd"
             || name == "manifest.json"
+            || replace.iter().any(|(r, _)| name == *r)
         {
             continue;
         }
@@ -120,18 +183,16 @@ pub fn requantize(
         for (name, bytes) in &keep {
             put(name, bytes)?;
         }
-        put("heads_int8.gchd".as_ref(), &qb)?;
+        for (name, bytes) in replace {
+            put(name.as_ref(), bytes)?;
+        }
         put("manifest.json".as_ref(), text.as_bytes())
-    })?;
-    Ok(Requantized {
-        manifest,
-        int8_blob: qb,
     })
 }
 
 /// `v` as JSON read back from its text, so f32 fields hold what the export's manifest holds
 /// (their shortest f32 form, not the widened f64).
-fn as_written<T: serde::Serialize>(v: &T) -> Result<serde_json::Value, TrainError> {
+pub(crate) fn as_written<T: serde::Serialize>(v: &T) -> Result<serde_json::Value, TrainError> {
     let e = |e: serde_json::Error| TrainError::Config(e.to_string());
     serde_json::from_str(&serde_json::to_string(v).map_err(e)?).map_err(e)
 }
