@@ -73,6 +73,16 @@ impl GateCalibration {
         ]
     }
 
+    /// `self`, then `next` on its result, as one setting: `next.apply(self.apply(h))` for
+    /// every `h` (a re-calibration of weights that already have `self` folded in).
+    pub fn then(&self, next: &GateCalibration) -> GateCalibration {
+        GateCalibration {
+            delta_scale: self.delta_scale * next.delta_scale,
+            tau_scale: self.tau_scale * next.tau_scale,
+            tau_bias: self.tau_bias * next.tau_scale + next.tau_bias,
+        }
+    }
+
     /// Folded into `Corr2` of blob-layout weights.
     pub fn fold(&self, w: &HeadsWeights) -> HeadsWeights {
         let mut w = w.clone();
@@ -219,7 +229,9 @@ pub fn fit_with_margin(frames: &Frames, raw: &RawOutputs, z: f64) -> Calibration
     );
     for cal in grid() {
         let (bins, m) = evaluate(frames, raw, &cal, &scene, z);
-        if feasible(&bins) && m < best.0 {
+        // The prior itself is feasible by definition (`D = SE = 0` in exact arithmetic; float
+        // noise of a few 1e-5° times a very large `z` must not rule it out).
+        if (feasible(&bins) || cal == GateCalibration::PRIOR_ONLY) && m < best.0 {
             best = (m, cal, bins);
         }
     }
@@ -332,6 +344,42 @@ pub fn out_of_scene(frames: &Frames, raw: &RawOutputs, z: f64) -> Option<OutOfSc
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn then_is_applying_one_setting_after_the_other_and_folds_the_same() {
+        let a = GateCalibration {
+            delta_scale: 0.5,
+            tau_scale: 2.0,
+            tau_bias: -1.5,
+        };
+        let b = GateCalibration {
+            delta_scale: 0.5,
+            tau_scale: 0.5,
+            tau_bias: 3.0,
+        };
+        let h = [0.7f32, -1.3, 2.25];
+        assert_eq!(a.then(&b).apply(h), b.apply(a.apply(h)));
+        assert_eq!(GateCalibration::IDENTITY.then(&a), a);
+        assert_eq!(a.then(&GateCalibration::IDENTITY), a);
+        let w = HeadsWeights {
+            dims: gravcal_nostd::blob::Dims {
+                features: 2,
+                prior_hidden: 1,
+                corr_hidden: 2,
+                img_hidden: 1,
+            },
+            weights: std::array::from_fn(|l| (0..6).map(|k| 0.1 * (k + l) as f32).collect()),
+            bias: std::array::from_fn(|l| vec![0.3, -0.2 * l as f32, 0.05]),
+        };
+        let (once, twice) = (a.then(&b).fold(&w), b.fold(&a.fold(&w)));
+        let i = LayerId::Corr2 as usize;
+        for (x, y) in once.weights[i].iter().zip(&twice.weights[i]) {
+            assert!((x - y).abs() < 1e-6, "{x} {y}");
+        }
+        for (x, y) in once.bias[i].iter().zip(&twice.bias[i]) {
+            assert!((x - y).abs() < 1e-6, "{x} {y}");
+        }
+    }
 
     #[test]
     fn clustered_margin_is_zero_for_an_exact_fallback_and_grows_with_scene_spread() {
