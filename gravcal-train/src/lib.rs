@@ -20,6 +20,7 @@
 //! | [`plot`] | training curves PNG |
 //! | [`run`] | one CLI run end to end |
 //! | [`requantize`] | a trained model's int8 blob written again, without training |
+//! | [`recalibrate`] | a trained model's gate calibration fitted again, without training |
 //! | [`weight_average`] | exponential moving average of the weights (`--ema`) |
 //! | [`synthetic`] | seeded synthetic datasets (tests, benchmark) |
 //! | [`error`] | typed errors |
@@ -38,6 +39,7 @@ pub mod model;
 pub mod out_of_fold;
 pub mod plot;
 pub mod prior_mlp;
+pub mod recalibrate;
 pub mod requantize;
 pub mod run;
 pub mod synthetic;

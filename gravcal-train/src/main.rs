@@ -2,6 +2,7 @@
 //! directory (see `gravcal_train::export`).
 
 use clap::Parser;
+use gravcal_train::recalibrate::recalibrate;
 use gravcal_train::requantize::requantize;
 use gravcal_train::run::{DEFAULT_CALIBRATION_FRAMES, RunArgs, run};
 use gravcal_train::train::TrainConfig;
@@ -114,6 +115,16 @@ struct Cli {
         "swa_from", "stop_after", "gate_margin", "hold_out_fold", "gate_from", "fusion_from",
     ])]
     requantize: Option<PathBuf>,
+    /// Do not train: fit the gate calibration of this trained model folder again on the
+    /// validation split of `--dataset` (pooled features of the model's own backbone) with
+    /// `--gate-margin`, relative to the model as it is, and write it into `--out` (may be the
+    /// same folder); the int8 blob is requantized from the dataset's train split.
+    #[arg(long, value_name = "MODEL_DIR", conflicts_with_all = [
+        "epochs", "batch", "lr_heads", "lr_backbone", "seed", "spatial_neck", "init",
+        "finetune_frames", "hidden", "no_standardize", "no_gate_calibration", "lambda_img", "ema",
+        "swa_from", "stop_after", "hold_out_fold", "gate_from", "fusion_from", "requantize",
+    ])]
+    recalibrate: Option<PathBuf>,
 }
 
 fn parse_hidden(s: &str) -> Result<(usize, usize, usize), String> {
@@ -147,6 +158,39 @@ fn main() -> ExitCode {
                     cli.out.display(),
                     q["film_equalization"]["alpha"],
                     r.manifest["int8_vs_f32"]
+                );
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("gravcal-train: {e}");
+                ExitCode::FAILURE
+            }
+        };
+    }
+    if let Some(model) = &cli.recalibrate {
+        return match recalibrate(
+            model,
+            &cli.dataset,
+            &cli.out,
+            cli.gate_margin,
+            calibration_frames,
+            &command_line,
+        ) {
+            Ok(r) => {
+                let m = &r.manifest;
+                eprintln!(
+                    "wrote {}: gate {:?} on top of the model's ({} validation frames of {} \
+                     scenes): fused {:.2}° -> {:.2}° (prior {:.2}°); now {}",
+                    cli.out.display(),
+                    r.fit.chosen,
+                    m["recalibrated"]["validation_frames"],
+                    m["recalibrated"]["validation_scenes"],
+                    r.fit.before_mean_deg,
+                    r.fit.after_mean_deg,
+                    m["validation"]["variants"]["prior"]["mean"]
+                        .as_f64()
+                        .unwrap_or(f64::NAN),
+                    m["gate_calibration"]["chosen"],
                 );
                 ExitCode::SUCCESS
             }

@@ -6,6 +6,7 @@ use gravcal_train::data::Frames;
 use gravcal_train::export::{
     calibration_samples, deployable_weights, int8_parity, load_model_dir, quantize_int8,
 };
+use gravcal_train::recalibrate::recalibrate;
 use gravcal_train::requantize::requantize;
 use gravcal_train::run::{RunArgs, run};
 use gravcal_train::train::{TrainConfig, TrainOutcome, train};
@@ -327,6 +328,128 @@ fn a_run_writes_a_model_dir_that_loads_and_fine_tunes() {
     a3.dataset = dir.path().join("nope");
     let e = run(&a3).unwrap_err().to_string();
     assert!(e.contains("dataset.json"), "{e}");
+}
+
+fn read_manifest(dir: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("manifest.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn recalibrating_a_model_refits_its_gate_on_top_of_the_folded_one() {
+    use gravcal_nostd::blob::LayerId;
+    use gravcal_train::gate_calibration::{GateCalibration, SLACK_DEG};
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    gravcal_train::synthetic::make_dataset(&data, 15, 30, 32, 6).unwrap();
+    let out = dir.path().join("model");
+    run(&RunArgs {
+        dataset: data.clone(),
+        out: out.clone(),
+        init: None,
+        config: cfg(2, 3, (8, 16, 16)),
+        calibration_frames: 64,
+        command_line: "gravcal-train test".into(),
+        echo: false,
+        gate_from: Vec::new(),
+        fusion_from: Vec::new(),
+    })
+    .unwrap();
+    let json = read_manifest(&out);
+    let old = load_model_dir(&out).unwrap().weights;
+    let previous: GateCalibration =
+        serde_json::from_value(json["gate_calibration"]["chosen"].clone()).unwrap();
+
+    let mut fits = Vec::new();
+    for (name, z) in [("loose", 0.0), ("strict", 1e6)] {
+        let to = dir.path().join(name);
+        let r = recalibrate(&out, &data, &to, z, 64, "gravcal-train --recalibrate test").unwrap();
+        let m = read_manifest(&to);
+        assert_eq!(m, r.manifest);
+        // Before refitting, the folded model scores on the validation split what its export
+        // said it scored there.
+        let before = m["recalibrated"]["validation_before"]["variants"]["fused"]["mean"]
+            .as_f64()
+            .unwrap();
+        let exported = json["validation"]["variants"]["fused"]["mean"]
+            .as_f64()
+            .unwrap();
+        assert!((before - exported).abs() < 1e-3, "{before} vs {exported}");
+        assert!((r.fit.before_mean_deg - before).abs() < 1e-9);
+        assert_eq!(
+            m["recalibrated"]["previous"]["validation"],
+            json["validation"]
+        );
+        assert_eq!(m["recalibrated"]["previous"]["test"], json["test"]);
+        // The chosen setting meets the margin, is what the manifest's validation now shows, and
+        // composes with the earlier one.
+        if r.fit.chosen != GateCalibration::PRIOR_ONLY {
+            for b in r.fit.good_prior_bins.iter() {
+                assert!(b.upper_deg <= SLACK_DEG, "{b:?}");
+            }
+        }
+        assert!(r.fit.after_mean_deg.is_finite());
+        let after = m["validation"]["variants"]["fused"]["mean"]
+            .as_f64()
+            .unwrap();
+        assert!((after - r.fit.after_mean_deg).abs() < 1e-9);
+        assert!(r.fit.after_mean_deg <= r.fit.before_mean_deg || !r.fit.identity_feasible);
+        let composed: GateCalibration =
+            serde_json::from_value(m["gate_calibration"]["chosen"].clone()).unwrap();
+        assert_eq!(composed, previous.then(&r.fit.chosen));
+        // The weights on disk are the old ones with the new setting folded into Corr2, and
+        // nothing else changed.
+        let new = load_model_dir(&to).unwrap().weights;
+        assert_eq!(new, r.weights);
+        let i = LayerId::Corr2 as usize;
+        for l in 0..6 {
+            if l != i {
+                assert_eq!(new.weights[l], old.weights[l]);
+                assert_eq!(new.bias[l], old.bias[l]);
+            }
+        }
+        assert_eq!(new, r.fit.chosen.fold(&old));
+        assert_eq!(
+            std::fs::read(to.join("heads_int8.gchd")).unwrap(),
+            r.int8_blob
+        );
+        assert!(
+            m["int8_vs_f32"]["p99_deg"].is_number(),
+            "{}",
+            m["int8_vs_f32"]
+        );
+        assert!(m["test"]["variants"]["fused"]["n"].as_u64().unwrap() > 0);
+        if name == "strict" {
+            // Only the prior itself meets a margin that large: fused is the prior.
+            assert_eq!(r.fit.chosen, GateCalibration::PRIOR_ONLY);
+            let prior = m["validation"]["variants"]["prior"]["mean"]
+                .as_f64()
+                .unwrap();
+            assert!((after - prior).abs() < 1e-3, "{after} vs {prior}");
+        }
+        fits.push(r.fit);
+    }
+    // A stricter margin can only keep the gate as closed or more: not lower on validation.
+    assert!(
+        fits[0].after_mean_deg <= fits[1].after_mean_deg + 1e-9,
+        "{fits:?}"
+    );
+
+    // In place; then bad inputs: typed errors, and nothing is written.
+    let copy = dir.path().join("copy");
+    recalibrate(&out, &data, &copy, 0.0, 64, "x").unwrap();
+    recalibrate(&copy, &data, &copy, 1.645, 64, "x").unwrap();
+    assert!(read_manifest(&copy)["recalibrated"]["previous"]["gate_calibration"].is_object());
+    let e = recalibrate(&out, &data, &dir.path().join("nan"), f64::NAN, 64, "x")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("gate-margin"), "{e}");
+    let other = dir.path().join("other");
+    gravcal_train::synthetic::make_dataset(&other, 8, 30, 16, 4).unwrap();
+    let e = recalibrate(&out, &other, &dir.path().join("bad"), 0.0, 64, "x")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("gravcal dataset build --backbone"), "{e}");
+    assert!(!dir.path().join("nan").exists() && !dir.path().join("bad").exists());
 }
 
 #[test]
