@@ -8,7 +8,8 @@
 //! folded into `Corr2` once more. The manifest's `gate_calibration.chosen` becomes the
 //! composition ([`GateCalibration::then`]) relative to the trained weights; what was there
 //! before is kept under `recalibrated.previous`. A correction switched off before (`s_δ = 0`)
-//! stays off: its rows are zero in the folded weights.
+//! stays off: its rows are zero in the folded weights (and `gate_calibration.out_of_scene`'s
+//! `folds_with_delta` then counts relative settings that keep those zero rows).
 //!
 //! The dataset holds **pooled features of the model's own backbone** (as for `--requantize`);
 //! its train split calibrates the int8 activation scales of the new blob, its validation split
