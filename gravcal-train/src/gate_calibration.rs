@@ -345,6 +345,20 @@ pub fn out_of_scene(frames: &Frames, raw: &RawOutputs, z: f64) -> Option<OutOfSc
 mod tests {
     use super::*;
 
+    /// Blob-layout weights with C = 2 and hidden widths 1, 2, 1 (Corr2 is 3 × 2).
+    fn tiny_weights(weights: [Vec<f32>; 6], bias: [Vec<f32>; 6]) -> HeadsWeights {
+        HeadsWeights {
+            dims: gravcal_nostd::blob::Dims {
+                features: 2,
+                prior_hidden: 1,
+                corr_hidden: 2,
+                img_hidden: 1,
+            },
+            weights,
+            bias,
+        }
+    }
+
     #[test]
     fn then_is_applying_one_setting_after_the_other_and_folds_the_same() {
         let a = GateCalibration {
@@ -361,16 +375,10 @@ mod tests {
         assert_eq!(a.then(&b).apply(h), b.apply(a.apply(h)));
         assert_eq!(GateCalibration::IDENTITY.then(&a), a);
         assert_eq!(a.then(&GateCalibration::IDENTITY), a);
-        let w = HeadsWeights {
-            dims: gravcal_nostd::blob::Dims {
-                features: 2,
-                prior_hidden: 1,
-                corr_hidden: 2,
-                img_hidden: 1,
-            },
-            weights: std::array::from_fn(|l| (0..6).map(|k| 0.1 * (k + l) as f32).collect()),
-            bias: std::array::from_fn(|l| vec![0.3, -0.2 * l as f32, 0.05]),
-        };
+        let w = tiny_weights(
+            std::array::from_fn(|l| (0..6).map(|k| 0.1 * (k + l) as f32).collect()),
+            std::array::from_fn(|l| vec![0.3, -0.2 * l as f32, 0.05]),
+        );
         let (once, twice) = (a.then(&b).fold(&w), b.fold(&a.fold(&w)));
         let i = LayerId::Corr2 as usize;
         for (x, y) in once.weights[i].iter().zip(&twice.weights[i]) {
@@ -517,16 +525,10 @@ mod tests {
         assert!(fit.after_mean_deg.is_finite());
         assert!((fit.after_mean_deg - prior_mean).abs() < 1e-3, "{fit:?}");
         // Folded into the weights it is exactly that: δ and τ rows zero, the τ bias −30.
-        let w = HeadsWeights {
-            dims: gravcal_nostd::blob::Dims {
-                features: 2,
-                prior_hidden: 1,
-                corr_hidden: 2,
-                img_hidden: 1,
-            },
-            weights: std::array::from_fn(|_| vec![0.7; 6]),
-            bias: std::array::from_fn(|_| vec![0.3; 3]),
-        };
+        let w = tiny_weights(
+            std::array::from_fn(|_| vec![0.7; 6]),
+            std::array::from_fn(|_| vec![0.3; 3]),
+        );
         let folded = GateCalibration::PRIOR_ONLY.fold(&w);
         let i = LayerId::Corr2 as usize;
         assert!(folded.weights[i].iter().all(|&v| v == 0.0));

@@ -3,18 +3,22 @@
 //! bad input as one line on stderr with a failing exit status.
 
 use gravcal_train::export::load_model_dir;
+use std::ffi::OsStr;
 use std::path::Path;
 use std::process::{Command, Output};
 
-fn gravcal_train(args: &[&std::ffi::OsStr]) -> Output {
+fn gravcal_train(args: &[&dyn AsRef<OsStr>]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_gravcal-train"))
-        .args(args)
+        .args(args.iter().map(|a| a.as_ref()))
         .output()
         .unwrap()
 }
 
-fn os(p: &Path) -> &std::ffi::OsStr {
-    p.as_os_str()
+/// `gravcal-train --MODE MODEL --dataset DS --out OUT EXTRA...`.
+fn no_train(mode: &str, model: &Path, ds: &Path, out: &Path, extra: &[&str]) -> Output {
+    let mut args: Vec<&dyn AsRef<OsStr>> = vec![&mode, &model, &"--dataset", &ds, &"--out", &out];
+    args.extend(extra.iter().map(|e| e as &dyn AsRef<OsStr>));
+    gravcal_train(&args)
 }
 
 #[test]
@@ -24,30 +28,21 @@ fn recalibrate_and_requantize_from_the_command_line() {
     gravcal_train::synthetic::make_dataset(&ds, 12, 30, 32, 2).unwrap();
     let model = tmp.path().join("model");
     let o = gravcal_train(&[
-        "--dataset".as_ref(),
-        os(&ds),
-        "--out".as_ref(),
-        os(&model),
-        "--epochs".as_ref(),
-        "2".as_ref(),
-        "--hidden".as_ref(),
-        "8,16,16".as_ref(),
-        "--lr-heads".as_ref(),
-        "1e-3".as_ref(),
+        &"--dataset",
+        &ds,
+        &"--out",
+        &model,
+        &"--epochs",
+        &"2",
+        &"--hidden",
+        &"8,16,16",
+        &"--lr-heads",
+        &"1e-3",
     ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 
     let re = tmp.path().join("re");
-    let o = gravcal_train(&[
-        "--recalibrate".as_ref(),
-        os(&model),
-        "--dataset".as_ref(),
-        os(&ds),
-        "--out".as_ref(),
-        os(&re),
-        "--gate-margin".as_ref(),
-        "0".as_ref(),
-    ]);
+    let o = no_train("--recalibrate", &model, &ds, &re, &["--gate-margin", "0"]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{err}");
     assert!(err.contains("on top of the model's"), "{err}");
@@ -62,14 +57,7 @@ fn recalibrate_and_requantize_from_the_command_line() {
     );
 
     let rq = tmp.path().join("rq");
-    let o = gravcal_train(&[
-        "--requantize".as_ref(),
-        os(&re),
-        "--dataset".as_ref(),
-        os(&ds),
-        "--out".as_ref(),
-        os(&rq),
-    ]);
+    let o = no_train("--requantize", &re, &ds, &rq, &[]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(
         std::fs::read(rq.join("heads_int8.gchd")).unwrap(),
@@ -78,32 +66,17 @@ fn recalibrate_and_requantize_from_the_command_line() {
     );
 
     // Options that would train are refused by the argument parser, before anything runs.
-    let o = gravcal_train(&[
-        "--recalibrate".as_ref(),
-        os(&model),
-        "--dataset".as_ref(),
-        os(&ds),
-        "--out".as_ref(),
-        os(&tmp.path().join("no")),
-        "--epochs".as_ref(),
-        "3".as_ref(),
-    ]);
+    let no = tmp.path().join("no");
+    let o = no_train("--recalibrate", &model, &ds, &no, &["--epochs", "3"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("cannot be used with"));
     // A missing model folder: one line naming it, exit status 1, nothing written.
-    let o = gravcal_train(&[
-        "--recalibrate".as_ref(),
-        os(&tmp.path().join("missing")),
-        "--dataset".as_ref(),
-        os(&ds),
-        "--out".as_ref(),
-        os(&tmp.path().join("no")),
-    ]);
+    let o = no_train("--recalibrate", &tmp.path().join("missing"), &ds, &no, &[]);
     assert_eq!(o.status.code(), Some(1));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         err.starts_with("gravcal-train: ") && err.contains("missing"),
         "{err}"
     );
-    assert!(!tmp.path().join("no").exists());
+    assert!(!no.exists());
 }

@@ -191,23 +191,28 @@ fn int8_tracks_f32_on_a_trained_model() {
     assert!(st.fused.mean < st.prior.mean, "{st:?}");
 }
 
+/// A quiet 2-epoch run of small heads on `data` into `out`, 64 int8 calibration frames.
+fn short_run(data: &std::path::Path, out: &std::path::Path, seed: u64) -> RunArgs {
+    RunArgs {
+        dataset: data.to_path_buf(),
+        out: out.to_path_buf(),
+        init: None,
+        config: cfg(2, seed, (8, 16, 16)),
+        calibration_frames: 64,
+        command_line: "gravcal-train test".into(),
+        echo: false,
+        gate_from: Vec::new(),
+        fusion_from: Vec::new(),
+    }
+}
+
 #[test]
 fn a_run_writes_a_model_dir_that_loads_and_fine_tunes() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
     gravcal_train::synthetic::make_dataset(&data, 8, 30, 48, 4).unwrap();
     let out = dir.path().join("model");
-    let args = RunArgs {
-        dataset: data.clone(),
-        out: out.clone(),
-        init: None,
-        config: cfg(2, 1, (8, 16, 16)),
-        calibration_frames: 64,
-        command_line: "gravcal-train test".into(),
-        echo: false,
-        gate_from: Vec::new(),
-        fusion_from: Vec::new(),
-    };
+    let args = short_run(&data, &out, 1);
     let m = run(&args).unwrap();
     assert!(
         !out.join("heads_f32.gchd").exists(),
@@ -342,18 +347,7 @@ fn recalibrating_a_model_refits_its_gate_on_top_of_the_folded_one() {
     let data = dir.path().join("data");
     gravcal_train::synthetic::make_dataset(&data, 15, 30, 32, 6).unwrap();
     let out = dir.path().join("model");
-    run(&RunArgs {
-        dataset: data.clone(),
-        out: out.clone(),
-        init: None,
-        config: cfg(2, 3, (8, 16, 16)),
-        calibration_frames: 64,
-        command_line: "gravcal-train test".into(),
-        echo: false,
-        gate_from: Vec::new(),
-        fusion_from: Vec::new(),
-    })
-    .unwrap();
+    run(&short_run(&data, &out, 3)).unwrap();
     let json = read_manifest(&out);
     let old = load_model_dir(&out).unwrap().weights;
     let previous: GateCalibration =
