@@ -12,7 +12,9 @@
 //! `folds_with_delta` then counts relative settings that keep those zero rows).
 //!
 //! The dataset holds **pooled features of the model's own backbone** (as for `--requantize`);
-//! its train split calibrates the int8 activation scales of the new blob, its validation split
+//! its train split calibrates the int8 activation scales of the new blob (a dataset without
+//! one, e.g. a platform's own recordings all in the validation split: its validation frames),
+//! its validation split
 //! fits the gate and replaces the manifest's `validation`, its test split (if any) replaces
 //! `test` (otherwise `test` becomes null: the old numbers were of the old gate). The model
 //! folder is replaced as a whole.
@@ -24,7 +26,8 @@ use crate::gate_calibration::{self, CalibrationFit, GateCalibration};
 use crate::metrics::{run_heads, score};
 use crate::model::GravCalModel;
 use crate::requantize::{
-    INT8_FILE, as_written, int8_export, open_model_features, replace_model_files,
+    INT8_FILE, as_written, int8_calibration_frames, int8_export, open_model_features,
+    replace_model_files,
 };
 use burn::prelude::Device;
 use gravcal_host::dataset::Split;
@@ -94,7 +97,16 @@ pub fn recalibrate(
         .pointer("/gate_calibration/chosen")
         .and_then(|v| serde_json::from_value(v.clone()).ok())
         .unwrap_or(GateCalibration::IDENTITY);
-    let q = int8_export(&new_w, &manifest, &ds, &val, calibration_frames)?;
+    // The int8 activation scales come from the training frames; a platform's own recordings
+    // may have none (every session in the validation split), and then from its validation
+    // frames (scales need no labels, and these are the frames the model will see).
+    let train = int8_calibration_frames(&ds, &manifest)?;
+    let (scale_frames, scales_from) = if train.is_empty() {
+        (&val, "validation")
+    } else {
+        (&train, "train")
+    };
+    let q = int8_export(&new_w, &manifest, scale_frames, &val, calibration_frames)?;
     let n_val_scenes = val.scene_ids().1;
     let record = serde_json::json!({
         "command_line": command_line,
@@ -113,6 +125,7 @@ pub fn recalibrate(
         },
         "validation_before": as_written(&before)?,
         "calibration_frames": q.calibration_frames,
+        "int8_scales_from": scales_from,
     });
     let mut gate = as_written(&fit)?;
     gate["chosen"] = as_written(&previous.then(&fit.chosen))?;

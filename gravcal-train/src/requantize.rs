@@ -38,7 +38,14 @@ pub fn requantize(
     let w = loaded.weights;
     let ds = open_model_features(model, dataset, &manifest, &w, &[Split::Train, Split::Val])?;
     let raw_val = Frames::from_dataset(&ds, &ds.split_indices(Split::Val))?;
-    let q = int8_export(&w, &manifest, &ds, &raw_val, calibration_frames)?;
+    let raw_train = int8_calibration_frames(&ds, &manifest)?;
+    if raw_train.is_empty() {
+        return Err(TrainError::BadDataset {
+            path: ds.root.clone(),
+            message: "no training frames to calibrate the int8 activation scales on".into(),
+        });
+    }
+    let q = int8_export(&w, &manifest, &raw_train, &raw_val, calibration_frames)?;
     manifest["quantization"] = q.quantization;
     manifest["int8_vs_f32"] = q.int8_vs_f32;
     manifest["requantized"] = serde_json::json!({
@@ -102,20 +109,12 @@ pub(crate) struct Int8Export {
     pub calibration_frames: usize,
 }
 
-/// Quantizes `w` as the export does: activation scales from up to `calibration_frames` frames
-/// of `ds`'s train split (the model's `--finetune-frames` first ones where it had that), drawn
-/// with the model's training seed; int8 vs f32 on `raw_val`.
-pub(crate) fn int8_export(
-    w: &HeadsWeights,
-    manifest: &serde_json::Value,
+/// The frames of `ds`'s train split that calibrate a model's int8 activation scales: the
+/// model's `--finetune-frames` first ones where it had that, all of them otherwise.
+pub(crate) fn int8_calibration_frames(
     ds: &Dataset,
-    raw_val: &Frames,
-    calibration_frames: usize,
-) -> Result<Int8Export, TrainError> {
-    let seed = manifest
-        .pointer("/training/seed")
-        .and_then(|v| v.as_u64())
-        .unwrap_or(0);
+    manifest: &serde_json::Value,
+) -> Result<Frames, TrainError> {
     let mut train_idx = ds.split_indices(Split::Train);
     if let Some(n) = manifest
         .pointer("/training/finetune_frames")
@@ -123,14 +122,23 @@ pub(crate) fn int8_export(
     {
         train_idx.truncate(n as usize);
     }
-    let raw_train = Frames::from_dataset(ds, &train_idx)?;
-    if raw_train.is_empty() {
-        return Err(TrainError::BadDataset {
-            path: ds.root.clone(),
-            message: "no training frames to calibrate the int8 activation scales on".into(),
-        });
-    }
-    let samples = calibration_samples(&raw_train, calibration_frames, seed);
+    Frames::from_dataset(ds, &train_idx)
+}
+
+/// Quantizes `w` as the export does: activation scales from up to `calibration_frames` of
+/// `frames` drawn with the model's training seed; int8 vs f32 on `raw_val`.
+pub(crate) fn int8_export(
+    w: &HeadsWeights,
+    manifest: &serde_json::Value,
+    frames: &Frames,
+    raw_val: &Frames,
+    calibration_frames: usize,
+) -> Result<Int8Export, TrainError> {
+    let seed = manifest
+        .pointer("/training/seed")
+        .and_then(|v| v.as_u64())
+        .unwrap_or(0);
+    let samples = calibration_samples(frames, calibration_frames, seed);
     let (blob, quant) = quantize_int8(w, &samples)?;
     let parity = if raw_val.is_empty() {
         None

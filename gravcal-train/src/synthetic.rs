@@ -62,6 +62,25 @@ pub fn make_dataset_shaped(
     shape: &[usize],
     seed: u64,
 ) -> Result<(), gravcal_host::dataset::DatasetError> {
+    let spec = SplitSpec::Fractions {
+        train: 0.6,
+        val: 0.2,
+        test: 0.2,
+    };
+    make_dataset_split(root, sessions, per_session, output, shape, seed, spec)
+}
+
+/// Like [`make_dataset_shaped`], with the sessions split by `spec` (e.g. every session in the
+/// validation split: a platform's own recordings for `--recalibrate`).
+pub fn make_dataset_split(
+    root: &Path,
+    sessions: usize,
+    per_session: usize,
+    output: &str,
+    shape: &[usize],
+    seed: u64,
+    spec: SplitSpec,
+) -> Result<(), gravcal_host::dataset::DatasetError> {
     let c: usize = shape.iter().product();
     let meta = DatasetMeta {
         format_version: FORMAT_VERSION,
@@ -117,11 +136,6 @@ pub fn make_dataset_shaped(
         write_session(root, &meta, &name, &rows, &feats)?;
         names.push(name);
     }
-    let spec = SplitSpec::Fractions {
-        train: 0.6,
-        val: 0.2,
-        test: 0.2,
-    };
     let splits = assign_splits(&names, &|s: &str| s.to_string(), spec, 5);
     write_index(root, &meta, &splits)?;
     Ok(())

@@ -412,6 +412,7 @@ fn recalibrating_a_model_refits_its_gate_on_top_of_the_folded_one() {
             m["int8_vs_f32"]
         );
         assert!(m["test"]["variants"]["fused"]["n"].as_u64().unwrap() > 0);
+        assert_eq!(m["recalibrated"]["int8_scales_from"], "train");
         if name == "strict" {
             // Only the prior itself meets a margin that large: fused is the prior.
             assert_eq!(r.fit.chosen, GateCalibration::PRIOR_ONLY);
@@ -427,6 +428,30 @@ fn recalibrating_a_model_refits_its_gate_on_top_of_the_folded_one() {
         fits[0].after_mean_deg <= fits[1].after_mean_deg + 1e-9,
         "{fits:?}"
     );
+
+    // A platform's own recordings, every session in the validation split: the int8 scales come
+    // from those frames, there is no test split to score; --requantize needs training frames.
+    let own = dir.path().join("own");
+    gravcal_train::synthetic::make_dataset_split(
+        &own,
+        6,
+        30,
+        "pooled",
+        &[32],
+        9,
+        gravcal_host::dataset::SplitSpec::All(Split::Val),
+    )
+    .unwrap();
+    let r = recalibrate(&out, &own, &dir.path().join("own-model"), 1.645, 64, "x").unwrap();
+    assert_eq!(r.manifest["recalibrated"]["int8_scales_from"], "validation");
+    assert_eq!(r.manifest["recalibrated"]["validation_frames"], 180);
+    assert!(r.manifest["test"].is_null());
+    assert_eq!(r.manifest["recalibrated"]["previous"]["test"], json["test"]);
+    load_model_dir(&dir.path().join("own-model")).unwrap();
+    let e = requantize(&out, &own, &dir.path().join("rq-own"), 64, "x")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("no training frames"), "{e}");
 
     // In place; then bad inputs: typed errors, and nothing is written.
     let copy = dir.path().join("copy");
