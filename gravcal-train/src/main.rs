@@ -118,7 +118,8 @@ struct Cli {
     /// Do not train: fit the gate calibration of this trained model folder again on the
     /// validation split of `--dataset` (pooled features of the model's own backbone) with
     /// `--gate-margin`, relative to the model as it is, and write it into `--out` (may be the
-    /// same folder); the int8 blob is requantized from the dataset's train split.
+    /// same folder); the int8 blob is requantized from the dataset's train split (its
+    /// validation frames when it has none).
     #[arg(long, value_name = "MODEL_DIR", conflicts_with_all = [
         "epochs", "batch", "lr_heads", "lr_backbone", "seed", "spatial_neck", "init",
         "finetune_frames", "hidden", "no_standardize", "no_gate_calibration", "lambda_img", "ema",

@@ -11,13 +11,14 @@
 //! stays off: its rows are zero in the folded weights (and `gate_calibration.out_of_scene`'s
 //! `folds_with_delta` then counts relative settings that keep those zero rows).
 //!
-//! The dataset holds **pooled features of the model's own backbone** (as for `--requantize`);
-//! its train split calibrates the int8 activation scales of the new blob (a dataset without
-//! one, e.g. a platform's own recordings all in the validation split: its validation frames),
-//! its validation split
-//! fits the gate and replaces the manifest's `validation`, its test split (if any) replaces
-//! `test` (otherwise `test` becomes null: the old numbers were of the old gate). The model
-//! folder is replaced as a whole.
+//! The dataset holds **pooled features of the model's own backbone** (as for `--requantize`).
+//! Its validation split fits the gate and replaces the manifest's `validation`; its test split
+//! (if any) replaces `test` (otherwise `test` becomes null: the old numbers were of the old
+//! gate); its train split calibrates the int8 activation scales of the new blob (a dataset
+//! without one, e.g. a platform's own recordings all in the validation split: its validation
+//! frames). An earlier `recalibrated` record moves under the new one's `previous`, and a model
+//! card (`README.md`) gets a first line saying that its numbers are of the model before. The
+//! model folder is replaced as a whole.
 
 use crate::data::Frames;
 use crate::error::TrainError;
@@ -122,6 +123,7 @@ pub fn recalibrate(
             "test": manifest["test"].take(),
             "int8_vs_f32": manifest["int8_vs_f32"].take(),
             "quantization": manifest["quantization"].take(),
+            "recalibrated": manifest["recalibrated"].take(),
         },
         "validation_before": as_written(&before)?,
         "calibration_frames": q.calibration_frames,
@@ -142,6 +144,15 @@ pub fn recalibrate(
     if model.join(gravcal_host::model::HEADS_F32).is_file() {
         files.push((gravcal_host::model::HEADS_F32, &f32_blob));
     }
+    let card_path = model.join(MODEL_CARD);
+    let card = match std::fs::read_to_string(&card_path) {
+        Ok(text) => Some(format!("{}{text}", card_note(&previous.then(&fit.chosen)))),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+        Err(e) => return Err(TrainError::io(&card_path, e)),
+    };
+    if let Some(card) = &card {
+        files.push((MODEL_CARD, card.as_bytes()));
+    }
     replace_model_files(model, out, &manifest, &files)?;
     Ok(Recalibrated {
         manifest,
@@ -149,4 +160,17 @@ pub fn recalibrate(
         weights: new_w,
         int8_blob: q.blob,
     })
+}
+
+/// The model card of a model folder.
+const MODEL_CARD: &str = "README.md";
+
+/// The line put before a recalibrated model's card.
+fn card_note(chosen: &GateCalibration) -> String {
+    format!(
+        "> **Gate recalibrated** with `gravcal-train --recalibrate` (composed setting s_δ {}, \
+         s_τ {}, b_τ {}): the numbers below are of the model before; `manifest.json` → \
+         `recalibrated` has the new ones and the command.\n\n",
+        chosen.delta_scale, chosen.tau_scale, chosen.tau_bias
+    )
 }

@@ -456,8 +456,20 @@ fn recalibrating_a_model_refits_its_gate_on_top_of_the_folded_one() {
     // In place; then bad inputs: typed errors, and nothing is written.
     let copy = dir.path().join("copy");
     recalibrate(&out, &data, &copy, 0.0, 64, "x").unwrap();
+    std::fs::write(copy.join("README.md"), "# card\n").unwrap();
     recalibrate(&copy, &data, &copy, 1.645, 64, "x").unwrap();
-    assert!(read_manifest(&copy)["recalibrated"]["previous"]["gate_calibration"].is_object());
+    let twice = read_manifest(&copy);
+    assert!(twice["recalibrated"]["previous"]["gate_calibration"].is_object());
+    assert_eq!(twice["recalibrated"]["margin_z"], 1.645);
+    assert_eq!(
+        twice["recalibrated"]["previous"]["recalibrated"]["margin_z"],
+        0.0
+    );
+    let card = std::fs::read_to_string(copy.join("README.md")).unwrap();
+    assert!(
+        card.starts_with("> **Gate recalibrated**") && card.ends_with("# card\n"),
+        "{card}"
+    );
     let e = recalibrate(&out, &data, &dir.path().join("nan"), f64::NAN, 64, "x")
         .unwrap_err()
         .to_string();
