@@ -66,3 +66,41 @@ fn drone_cameras_look_forward_and_their_priors_work() {
         assert!(err < bound, "{preset:?}: prior error median {err}°");
     }
 }
+
+#[test]
+fn fpv_recordings_in_the_stray_layout_read_back() {
+    // A racer's median specific force is about 2 g (sustained thrust): the Stray reader's unit
+    // detection must still tell g from m/s² (it once accepted medians below 2 g / 20 m/s² only
+    // and refused more than half of the simulated FPV sessions).
+    use gravcal_host::recording::stray;
+    let tmp = tempfile::tempdir().unwrap();
+    let pano = common::structured_panorama(tmp.path());
+    for seed in 1..=4 {
+        let root = tmp.path().join(format!("fpv{seed}"));
+        let spec = RecordingSpec {
+            preset: MotionPreset::Fpv,
+            format: Format::Stray,
+            width: 64,
+            height: 48,
+            frames: 10,
+            duration_s: Some(20.0),
+            supersample: 1,
+            ..RecordingSpec::default()
+        };
+        simulate_recording(&pano, &root, seed, &spec).unwrap();
+        let rec = stray::read(&root, gravcal_host::recording::PoseFrame::default())
+            .unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        let mags: Vec<f64> = rec
+            .imu
+            .rows
+            .iter()
+            .map(|r| {
+                let a = r.accel_m_s2;
+                ((a[0] * a[0] + a[1] * a[1] + a[2] * a[2]) as f64).sqrt()
+            })
+            .collect();
+        let med = median(mags);
+        println!("seed {seed}: median specific force {med:.2} m/s²");
+        assert!((5.0..40.0).contains(&med), "read in m/s²: {med}");
+    }
+}

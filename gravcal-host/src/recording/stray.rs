@@ -175,7 +175,13 @@ pub fn parse_imu(
     )?)
 }
 
-/// The accelerometer's unit, m/s² per file unit, from the median magnitude.
+/// Median specific force a recording may have, in g: from a phone at rest or in the hand (≈ 1)
+/// to a racing quadrotor's sustained thrust (≈ 2-3). In g units the median lies in this range,
+/// in m/s² in 9.81 times it; the two do not overlap, so the unit is never a guess.
+const MEDIAN_SPECIFIC_FORCE_G: std::ops::Range<f64> = 0.5..4.0;
+
+/// The accelerometer's unit, m/s² per file unit, from the median magnitude
+/// ([`MEDIAN_SPECIFIC_FORCE_G`]).
 fn accel_unit(rows: &[ImuRow]) -> Result<f64, String> {
     let mut mags: Vec<f64> = rows
         .iter()
@@ -186,13 +192,20 @@ fn accel_unit(rows: &[ImuRow]) -> Result<f64, String> {
     }
     mags.sort_by(f64::total_cmp);
     let median = mags[mags.len() / 2];
-    if (0.5..2.0).contains(&median) {
-        Ok(gravcal_nostd::mahony::STANDARD_GRAVITY as f64)
-    } else if (5.0..20.0).contains(&median) {
+    let g = gravcal_nostd::mahony::STANDARD_GRAVITY as f64;
+    let r = MEDIAN_SPECIFIC_FORCE_G;
+    if r.contains(&median) {
+        Ok(g)
+    } else if (r.start * g..r.end * g).contains(&median) {
         Ok(1.0)
     } else {
         Err(format!(
-            "median accelerometer magnitude {median:.3} is neither ≈ 1 (g) nor ≈ 9.8 (m/s²): unknown unit"
+            "median accelerometer magnitude {median:.3} is neither {}-{} (g) nor {:.1}-{:.1} \
+             (m/s²): unknown unit",
+            r.start,
+            r.end,
+            r.start * g,
+            r.end * g
         ))
     }
 }
@@ -350,4 +363,38 @@ pub fn write(
         }
         Ok::<(), std::io::Error>(())
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rows(median: f32) -> Vec<ImuRow> {
+        [0.9f32, 1.0, 1.1]
+            .iter()
+            .enumerate()
+            .map(|(i, k)| ImuRow {
+                t_s: i as f64,
+                gyro_rad_s: [0.0; 3],
+                accel_m_s2: [0.0, 0.6 * k * median, -0.8 * k * median],
+            })
+            .collect()
+    }
+
+    #[test]
+    fn accelerometer_unit_from_phones_to_racing_quadrotors() {
+        let g = gravcal_nostd::mahony::STANDARD_GRAVITY as f64;
+        // A phone (≈ 1 g) and a racer's sustained thrust (≈ 2-3 g), in either unit.
+        for median_g in [1.0f32, 2.1, 3.5] {
+            assert_eq!(accel_unit(&rows(median_g)), Ok(g), "{median_g} g in g");
+            let in_m_s2 = median_g * g as f32;
+            assert_eq!(accel_unit(&rows(in_m_s2)), Ok(1.0), "{median_g} g in m/s²");
+        }
+        // Nothing a body in flight or in the hand measures: refused, naming both ranges.
+        for bad in [0.1f32, 4.5, 60.0] {
+            let e = accel_unit(&rows(bad)).unwrap_err();
+            assert!(e.contains("unknown unit") && e.contains("0.5-4 (g)"), "{e}");
+        }
+        assert!(accel_unit(&[]).is_err());
+    }
 }
