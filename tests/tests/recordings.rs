@@ -291,13 +291,17 @@ fn broken_recordings_are_rejected_with_the_reason() {
         matches!(e, RecordingError::FrameCountMismatch { images: 1, .. })
     });
 
-    let d = copy("units");
-    scale_accel_columns(&d.join("imu.csv"), 0.3); // neither g nor m/s²
-    expect_err(
-        &d,
-        "accelerometer unit",
-        |e| matches!(e, RecordingError::Malformed { message, .. } if message.contains("unit")),
-    );
+    // Medians of 0.2 (below 0.5 g in either unit) and of about 44 (above 4 g in m/s²): neither
+    // g nor m/s² for anything in the hand or in flight (medians of 2-4 are a racer's thrust in g).
+    for (name, factor) in [("units-low", 0.02), ("units-high", 4.5)] {
+        let d = copy(name);
+        scale_accel_columns(&d.join("imu.csv"), factor);
+        expect_err(
+            &d,
+            "accelerometer unit",
+            |e| matches!(e, RecordingError::Malformed { message, .. } if message.contains("unit")),
+        );
+    }
 
     // EuRoC: a T_BS that is not a rotation.
     let e = tmp.path().join("euroc_bad");
