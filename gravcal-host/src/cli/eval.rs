@@ -16,7 +16,8 @@ pub struct EvalArgs {
     /// Dataset folder (`gravcal dataset build`).
     #[arg(long)]
     pub dataset: PathBuf,
-    /// Model folder (default: the shipped `models/default`).
+    /// Model folder (default: the shipped `models/default`, fitted on hand-held sessions;
+    /// `models/mav` has its gate fitted for MAV forward cameras).
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Report folder.

@@ -27,7 +27,8 @@ pub struct EvalViewsArgs {
     /// to choose or calibrate the model — the probes' "other panoramas").
     #[arg(long, default_value = "val")]
     pub split: String,
-    /// Model folder (default: the shipped `models/default`).
+    /// Model folder (default: the shipped `models/default`, fitted on hand-held sessions;
+    /// `models/mav` has its gate fitted for MAV forward cameras).
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Views per panorama.

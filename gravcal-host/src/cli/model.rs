@@ -24,7 +24,8 @@ pub enum Precision {
 /// `gravcal model blob`.
 #[derive(Args, Debug)]
 pub struct BlobArgs {
-    /// Model folder (default: the shipped `models/default`).
+    /// Model folder (default: the shipped `models/default`, fitted on hand-held sessions;
+    /// `models/mav` has its gate fitted for MAV forward cameras).
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Precision.

@@ -27,7 +27,8 @@ pub struct PredictArgs {
     /// `fx,fy,cx,cy[,k1,k2,p1,p2[,k3]]` (default: centred principal point, no distortion).
     #[arg(long)]
     pub camera: Option<String>,
-    /// Model folder (default: the shipped `models/default`).
+    /// Model folder (default: the shipped `models/default`, fitted on hand-held sessions;
+    /// `models/mav` has its gate fitted for MAV forward cameras).
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Use the int8 heads (as on the microcontroller).
