@@ -7,7 +7,8 @@
 //! no_std core evaluates is written from `weights.safetensors` on load (the same bytes the
 //! trainer's export writes: [`HeadsWeights::to_f32_blob`]); folders written before
 //! `weights.safetensors` was the only f32 copy may instead carry `heads_f32.gchd`, read as
-//! it is. The shipped default is `models/default` in the repository.
+//! it is. The shipped default is `models/default` in the repository; `models/mav` is the same
+//! model with its gate fitted for MAV forward cameras.
 use std::path::{Path, PathBuf};
 
 use crate::heads_blob::HeadsWeights;
@@ -32,6 +33,12 @@ pub fn default_model_dir() -> PathBuf {
         return PathBuf::from(p);
     }
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/default")
+}
+
+/// The repository's model for MAV forward cameras (`models/mav`: the default with its gate
+/// recalibrated on MAV recordings), found next to the workspace at build time.
+pub fn mav_model_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/mav")
 }
 
 /// Why a model could not be loaded or run.

@@ -229,3 +229,60 @@ fn demo_runs_end_to_end_and_predict_answers() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("not all zero"));
 }
+
+#[test]
+fn demo_on_a_mav_runs_the_mav_model_and_shows_the_default_beside_it() {
+    let Some(_) = common::panoramas_and_backbone() else {
+        return;
+    };
+    let out = tempfile::tempdir().unwrap();
+    let demo = |extra: &[&str]| {
+        let run = gravcal()
+            .args(["demo", "--platform", "mav", "--frames", "12"])
+            .args(extra)
+            .arg("--out")
+            .arg(out.path())
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&run.stdout).into_owned();
+        assert!(
+            run.status.success(),
+            "{stdout}\n{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        stdout
+    };
+    let stdout = demo(&[]);
+    assert!(stdout.contains("simulated MAV flight"), "{stdout}");
+    // Its own gate and the hand-held default's on the same frames: the MAV gate is the more
+    // closed one (the reason it exists).
+    let number_after = |key: &str| -> f64 {
+        let at = stdout
+            .find(key)
+            .unwrap_or_else(|| panic!("{key}: {stdout}"))
+            + key.len();
+        stdout[at..]
+            .split(|c: char| !(c.is_ascii_digit() || c == '.'))
+            .find(|t| !t.is_empty())
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    let own = number_after("mean gate τ ");
+    let default = number_after("on the same frames: fused mean ");
+    let default_tau = number_after(", mean τ ");
+    assert!(own < default_tau, "{own} vs {default_tau}");
+    assert!((0.0..=180.0).contains(&default));
+    // A second run into the same folder with another seed evaluates its own recording only.
+    demo(&["--seed", "2028"]);
+    let metrics: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.path().join("report/metrics.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(metrics["frames"], 12);
+    let sessions: Vec<_> = std::fs::read_dir(out.path().join("recordings"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    assert_eq!(sessions, ["blender_courtyard-s2028"]);
+}

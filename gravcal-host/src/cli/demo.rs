@@ -3,7 +3,9 @@
 //! `.ci/fetch-panoramas`), simulates a short phone recording from a held-out registry panorama
 //! (a scene absent from `../shared`, which the default model was trained on), builds its
 //! dataset (labels, IMU prior, features), runs the default model, prints Table 1 for it and
-//! writes a report with overlays and the tilt chart.
+//! writes a report with overlays and the tilt chart. `--platform mav` does the same for a
+//! multirotor's forward camera with the model fitted for it (`models/mav`), and prints what
+//! the hand-held default would have done on the same frames.
 use std::path::{Path, PathBuf};
 
 use clap::Args;
@@ -11,8 +13,9 @@ use gravcal_host::backbone::runtime::{Backbone, RuntimeOptions};
 use gravcal_host::cli_backbone::{BackboneArg, resolve_model_backbone};
 use gravcal_host::dataset::build::{BuildOptions, build};
 use gravcal_host::dataset::{Dataset, FeatureDtype, Split, SplitSpec};
+use gravcal_host::eval_metrics::{FramePrediction, Method, MethodMetrics};
 use gravcal_host::evaluate::evaluate;
-use gravcal_host::model::{Model, default_model_dir};
+use gravcal_host::model::{Model, default_model_dir, mav_model_dir};
 use gravcal_host::overlay::write_overlay;
 use gravcal_host::panorama::{
     FETCH_PANORAMAS_SCRIPT, Panorama, REGISTRY_PANORAMAS, default_model_trained_on,
@@ -25,6 +28,41 @@ use gravcal_host::report::write_report;
 use gravcal_host::test_time_augmentation::Tta;
 use gravcal_nostd::mahony::MahonySettings;
 
+/// What carries the camera in the demo's recording.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Platform {
+    /// A phone in the hand (the paper's mixed sessions, Stray layout), run by `models/default`.
+    Phone,
+    /// A multirotor's forward camera in cruise (EuRoC layout), run by `models/mav`.
+    Mav,
+}
+
+impl Platform {
+    /// The demo's default seed for the platform.
+    fn seed(self) -> u64 {
+        match self {
+            Platform::Phone => 2026,
+            Platform::Mav => 2027,
+        }
+    }
+
+    /// The recording's motion, layout and the words for it.
+    fn recording(self) -> (MotionPreset, Format, &'static str) {
+        match self {
+            Platform::Phone => (MotionPreset::Mixed, Format::Stray, "phone session"),
+            Platform::Mav => (MotionPreset::Mav, Format::Euroc, "MAV flight"),
+        }
+    }
+
+    /// The shipped model for the platform.
+    fn model_dir(self) -> PathBuf {
+        match self {
+            Platform::Phone => default_model_dir(),
+            Platform::Mav => mav_model_dir(),
+        }
+    }
+}
+
 /// `gravcal demo`.
 #[derive(Args, Debug)]
 pub struct DemoArgs {
@@ -35,13 +73,18 @@ pub struct DemoArgs {
     /// Frames of the simulated recording.
     #[arg(long, default_value_t = 60)]
     pub frames: usize,
-    /// Seed of the simulation.
-    #[arg(long, default_value_t = 2026)]
-    pub seed: u64,
+    /// Seed of the simulation (default: 2026 for the phone; 2027 for the MAV, the first from
+    /// 2026 whose level flight tilts enough for the IMU→camera rotation to be observable).
+    #[arg(long)]
+    pub seed: Option<u64>,
     /// Output folder (default: `gravcal-demo` in the current folder).
     #[arg(long, default_value = "gravcal-demo")]
     pub out: PathBuf,
-    /// Model folder (default: the shipped `models/default`).
+    /// What carries the camera: a phone, or a multirotor's forward camera.
+    #[arg(long, value_enum, default_value = "phone")]
+    pub platform: Platform,
+    /// Model folder (default: the shipped model of the platform, `models/default` or
+    /// `models/mav`).
     #[arg(long)]
     pub model: Option<PathBuf>,
     #[command(flatten)]
@@ -94,7 +137,7 @@ fn registry_panorama(file: &str) -> Result<PathBuf, String> {
 pub fn run(a: &DemoArgs) -> Result<(), String> {
     let start = std::time::Instant::now();
     let pano_path = registry_panorama(&a.panorama)?;
-    let model_dir = a.model.clone().unwrap_or_else(default_model_dir);
+    let model_dir = a.model.clone().unwrap_or_else(|| a.platform.model_dir());
     let model = Model::load(&model_dir).map_err(|e| e.to_string())?;
     let bb_path = resolve_model_backbone(&a.backbone, &model).map_err(|e| e.to_string())?;
     let backbone =
@@ -102,11 +145,13 @@ pub fn run(a: &DemoArgs) -> Result<(), String> {
 
     // 1. A held-out recording.
     let pano = Panorama::load(&pano_path).map_err(|e| e.to_string())?;
-    let name = format!("{}-s{}", pano.name, a.seed);
+    let seed = a.seed.unwrap_or_else(|| a.platform.seed());
+    let name = format!("{}-s{}", pano.name, seed);
     let rec_dir = a.out.join("recordings").join(&name);
+    let (preset, format, what) = a.platform.recording();
     let spec = RecordingSpec {
-        preset: MotionPreset::Mixed,
-        format: Format::Stray,
+        preset,
+        format,
         width: 320,
         height: 240,
         frames: a.frames,
@@ -114,11 +159,12 @@ pub fn run(a: &DemoArgs) -> Result<(), String> {
         ..RecordingSpec::default()
     };
     eprintln!(
-        "demo: simulating {} frames of a phone session in {} (held-out scene)",
+        "demo: simulating {} frames of a {what} in {} (held-out scene)",
         a.frames, pano.name
     );
-    let _ = std::fs::remove_dir_all(&rec_dir);
-    simulate_recording(&pano, &rec_dir, a.seed, &spec).map_err(|e| e.to_string())?;
+    // The dataset is built from every recording in the folder: only this run's may be there.
+    let _ = std::fs::remove_dir_all(a.out.join("recordings"));
+    simulate_recording(&pano, &rec_dir, seed, &spec).map_err(|e| e.to_string())?;
 
     // 2. Labels, IMU prior, features.
     let ds = a.out.join("dataset");
@@ -128,7 +174,7 @@ pub fn run(a: &DemoArgs) -> Result<(), String> {
             recordings: a.out.join("recordings"),
             out: ds.clone(),
             split: SplitSpec::All(Split::Test),
-            seed: a.seed,
+            seed,
             pose_frame: PoseFrame::Arkit,
             dtype: FeatureDtype::F16,
             mahony: MahonySettings::default(),
@@ -172,7 +218,7 @@ pub fn run(a: &DemoArgs) -> Result<(), String> {
 
     let m = &metrics.methods;
     println!(
-        "GravCal demo: {} frames of a simulated phone session in {} (a scene the model never saw)\n",
+        "GravCal demo: {} frames of a simulated {what} in {} (a scene the model never saw)\n",
         frames.len(),
         pano.name
     );
@@ -195,8 +241,25 @@ pub fn run(a: &DemoArgs) -> Result<(), String> {
             s.n
         );
     }
-    let mean_tau = frames.iter().filter_map(|f| f.tau).sum::<f64>() / frames.len().max(1) as f64;
-    println!("\nmean gate τ {mean_tau:.3} (0 trusts the corrected prior, 1 the image)");
+    println!(
+        "\nmean gate τ {:.3} (0 trusts the corrected prior, 1 the image)",
+        mean_tau(&frames)
+    );
+    if a.platform == Platform::Mav && a.model.is_none() {
+        // Why the platform has its own gate: the hand-held default on the same frames.
+        let default = Model::load(&default_model_dir()).map_err(|e| e.to_string())?;
+        let (other, _) = evaluate(&ds, Split::Test, &default, None, false, Tta::None)
+            .map_err(|e| e.to_string())?;
+        let refs: Vec<&FramePrediction> = other.iter().collect();
+        let fused = MethodMetrics::of(Method::Fused, &refs)
+            .mean
+            .unwrap_or(f64::NAN);
+        println!(
+            "the hand-held default (models/default) on the same frames: fused mean {fused:.2}, \
+             mean τ {:.3}",
+            mean_tau(&other)
+        );
+    }
     println!(
         "\nreport: {} (report.md, metrics.json, predictions.csv, tilt_bins.png, overlays/)\n\
          ({:.0} s; the IMU-prior demo is `gravcal demo-imu`)",
@@ -204,4 +267,9 @@ pub fn run(a: &DemoArgs) -> Result<(), String> {
         start.elapsed().as_secs_f64()
     );
     Ok(())
+}
+
+/// Mean gate of the frames that have one.
+fn mean_tau(frames: &[FramePrediction]) -> f64 {
+    frames.iter().filter_map(|f| f.tau).sum::<f64>() / frames.len().max(1) as f64
 }
