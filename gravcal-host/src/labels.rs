@@ -5,7 +5,12 @@
 //! into the output frame (X right, Y forward, Z up): `(gx, gy, gz) → (gx, gz, −gy)`.
 //! For an ARKit recording this is exactly the paper's `g_c = R_cw (0, −1, 0)` in the Y-up world,
 //! because the readers have already rotated the world to Z up and the camera to the CV frame.
-use gravcal_nostd::nalgebra::{UnitQuaternion, Vector3};
+use gravcal_nostd::nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+
+/// The CV camera frame (X right, Y down, Z forward) → the output camera frame (X right,
+/// Y forward, Z up): `(x, y, z) → (x, z, −y)`, the change [`gravity_label`] makes.
+pub const CV_TO_OUTPUT: Rotation3<f64> =
+    Rotation3::from_matrix_unchecked(Matrix3::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -1.0, 0.0));
 
 /// Gravity direction (unit) in the output camera frame for a camera → Z-up world rotation.
 pub fn gravity_label(r_world_cam: &UnitQuaternion<f64>) -> Vector3<f64> {

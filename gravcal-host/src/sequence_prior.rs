@@ -2,6 +2,11 @@
 //! IMU stream at its own rate, `g_imu` interpolated at each frame time, `R_imu→cam` fitted once
 //! per sequence by streaming Procrustes against the labels, then `g_prior = R_imu→cam g_imu`
 //! in the output camera frame, with the prior error, the non-gravity ratio and the tilt.
+//!
+//! Procrustes cannot observe the rotation about gravity when the gravity directions barely
+//! move (a level flight: spread under [`gravcal_nostd::procrustes`]'s minimum); a recording that
+//! carries a calibrated rotation ([`Recording::imu_to_cam`], EuRoC's `T_BS`) then uses that one
+//! ([`ImuCamSource::Calibrated`]); one that does not is refused with the fit's error.
 use gravcal_nostd::geometry::angle_rad_f64;
 use gravcal_nostd::mahony::MahonySettings;
 use gravcal_nostd::nalgebra::Vector3;
@@ -35,13 +40,24 @@ pub struct FramePrior {
     pub tilt_deg: f64,
 }
 
+/// Where a sequence's IMU → camera rotation came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ImuCamSource {
+    /// Fitted by Procrustes against the labels (the paper's way, and the default).
+    Procrustes,
+    /// The recording's calibration, because the fit could not observe the rotation.
+    Calibrated,
+}
+
 /// A recording's priors.
 #[derive(Clone, Debug)]
 pub struct SequencePrior {
     /// Frames with a prior, in order.
     pub frames: Vec<FramePrior>,
-    /// The IMU → camera fit.
+    /// The IMU → camera rotation, with the residual and spread of the pairs under it.
     pub fit: ProcrustesFit,
+    /// Where [`SequencePrior::fit`]'s rotation came from.
+    pub imu_to_cam_source: ImuCamSource,
     /// Frames dropped because no filter output brackets their time.
     pub frames_without_imu: usize,
     /// IMU samples the filter rejected.
@@ -121,7 +137,23 @@ pub fn sequence_prior(
     for (_, g_gt, g_imu, _) in &pairs {
         p.add(&g_gt.cast::<f32>(), &g_imu.cast::<f32>())?;
     }
-    let fit = p.solve()?;
+    let (fit, imu_to_cam_source) = match (p.solve(), rec.imu_to_cam) {
+        (Ok(fit), _) => (fit, ImuCamSource::Procrustes),
+        (Err(ProcrustesError::Degenerate { spread_deg, .. }), Some(r_imu_to_cam)) => {
+            let sq: f64 = pairs
+                .iter()
+                .map(|(_, g_gt, g_imu, _)| angle_rad_f64(&(r_imu_to_cam * g_imu), g_gt).powi(2))
+                .sum();
+            let fit = ProcrustesFit {
+                r_imu_to_cam,
+                rms_residual_deg: (sq / pairs.len() as f64).sqrt().to_degrees(),
+                spread_deg,
+                pairs: pairs.len() as u32,
+            };
+            (fit, ImuCamSource::Calibrated)
+        }
+        (Err(e), _) => return Err(e.into()),
+    };
     let frames = pairs
         .into_iter()
         .map(|(f, g_gt, g_imu, r)| {
@@ -141,6 +173,7 @@ pub fn sequence_prior(
     Ok(SequencePrior {
         frames,
         fit,
+        imu_to_cam_source,
         frames_without_imu: without,
         rejected: run.rejected,
     })

@@ -422,6 +422,7 @@ impl SimulatedSession {
                 .collect(),
             imu: self.imu.clone(),
             camera_file: None,
+            imu_to_cam: None,
         }
     }
 

@@ -9,10 +9,11 @@ use gravcal_host::labels::gravity_label;
 use gravcal_host::recording::euroc::{self, CameraYaml, PoseSample};
 use gravcal_host::recording::stray::{self, AccelSign, FrameOut, StrayOptions};
 use gravcal_host::recording::{PoseFrame, RecordingError, read_recording};
-use gravcal_host::sequence_prior::sequence_prior;
+use gravcal_host::sequence_prior::{ImuCamSource, SequencePriorError, sequence_prior};
 use gravcal_nostd::geometry::angle_rad_f64;
 use gravcal_nostd::mahony::MahonySettings;
 use gravcal_nostd::nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use gravcal_nostd::procrustes::ProcrustesError;
 use gravcal_nostd::sim::{ImuSample, ImuSimulator, Profile, SensorModel, SimConfig, SimRng};
 
 const IMU_HZ: f64 = 200.0;
@@ -29,7 +30,10 @@ impl Session {
         Self::with_sensor(seed, seconds, SensorModel::phone())
     }
     fn with_sensor(seed: u64, seconds: f64, sensor: SensorModel) -> Self {
-        let config = SimConfig::new(Profile::Handheld, sensor)
+        Self::with_profile(seed, seconds, Profile::Handheld, sensor)
+    }
+    fn with_profile(seed: u64, seconds: f64, profile: Profile, sensor: SensorModel) -> Self {
+        let config = SimConfig::new(profile, sensor)
             .with_rate_hz(IMU_HZ)
             .with_seed(seed);
         let samples = ImuSimulator::new(config)
@@ -184,6 +188,7 @@ fn procrustes_recovers_the_session_rotation() {
         }
         let rec = read_recording(&dir, PoseFrame::Arkit).unwrap();
         let sp = sequence_prior(&rec, MahonySettings::default()).unwrap();
+        assert_eq!(sp.imu_to_cam_source, ImuCamSource::Procrustes, "{name}");
         let err = (sp.fit.r_imu_to_cam.inverse() * session.true_r_imu_to_cam())
             .angle()
             .to_degrees();
@@ -200,6 +205,46 @@ fn procrustes_recovers_the_session_rotation() {
                 .iter()
                 .all(|f| f.g_prior.norm() > 0.999 && f.tilt_deg.is_finite())
         );
+    }
+}
+
+/// A camera that never tilts (the simulator's `Static` profile): Procrustes cannot observe the
+/// IMU → camera rotation. The EuRoC layout carries its calibration (`T_BS`), which the prior
+/// then uses; the Stray layout has none, and the recording is refused with the fit's reason.
+#[test]
+fn a_level_sequence_uses_the_recordings_calibrated_rotation_or_is_refused() {
+    let session = Session::with_profile(3, 20.0, Profile::Static, SensorModel::phone());
+    let tmp = tempfile::tempdir().unwrap();
+    let euroc_dir = tmp.path().join("euroc");
+    session.write_euroc(&euroc_dir);
+    let rec = read_recording(&euroc_dir, PoseFrame::Arkit).unwrap();
+    let calibrated = rec.imu_to_cam.unwrap();
+    let off = (calibrated.matrix() - session.true_r_imu_to_cam().matrix()).norm();
+    assert!(off < 1e-9, "{off}");
+    let sp = sequence_prior(&rec, MahonySettings::default()).unwrap();
+    assert_eq!(sp.imu_to_cam_source, ImuCamSource::Calibrated);
+    assert_eq!(sp.fit.r_imu_to_cam, calibrated);
+    assert!(sp.fit.spread_deg < 5.0, "{}", sp.fit.spread_deg);
+    assert_eq!(sp.fit.pairs as usize, sp.frames.len());
+    // Lying still, the filter's gravity is the accelerometer's: the prior is the label up to
+    // the sensor's bias and noise, and the residual says so.
+    let worst = sp
+        .frames
+        .iter()
+        .map(|f| f.prior_err_deg)
+        .fold(0.0, f64::max);
+    assert!(worst < 2.0, "{worst}");
+    assert!(sp.fit.rms_residual_deg <= worst + 1e-9);
+
+    let stray_dir = tmp.path().join("stray");
+    session.write_stray(&stray_dir, PoseFrame::Arkit);
+    let rec = read_recording(&stray_dir, PoseFrame::Arkit).unwrap();
+    assert!(rec.imu_to_cam.is_none());
+    match sequence_prior(&rec, MahonySettings::default()) {
+        Err(SequencePriorError::Procrustes(ProcrustesError::Degenerate { spread_deg, .. })) => {
+            assert!(spread_deg < 5.0)
+        }
+        other => panic!("a level Stray sequence was not refused: {other:?}"),
     }
 }
 

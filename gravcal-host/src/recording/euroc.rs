@@ -106,6 +106,7 @@ pub fn read(root: &Path) -> Result<Recording, RecordingError> {
         frames,
         imu,
         camera_file: Some(cam_yaml),
+        imu_to_cam: Some(crate::labels::CV_TO_OUTPUT * r_body_cam.inverse().to_rotation_matrix()),
     })
 }
 

@@ -87,6 +87,11 @@ pub struct Recording {
     pub imu: ImuTable,
     /// Camera intrinsics file, if present (`camera_matrix.csv` or `cam0/sensor.yaml`).
     pub camera_file: Option<PathBuf>,
+    /// A calibrated IMU → camera rotation into the output camera frame (X right, Y forward,
+    /// Z up), when the recording carries one (EuRoC / TUM-VI: `cam0`'s `T_BS`, the body frame
+    /// being the IMU's). The per-sequence prior fits its own by Procrustes and falls back on
+    /// this one only where the fit cannot observe the rotation (a level flight).
+    pub imu_to_cam: Option<Rotation3<f64>>,
 }
 
 /// Why a recording could not be read. Every variant names the recording's folder or file.

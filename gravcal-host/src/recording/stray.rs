@@ -132,6 +132,7 @@ pub fn read_with(root: &Path, opts: &StrayOptions) -> Result<Recording, Recordin
         frames,
         imu,
         camera_file: camera.is_file().then_some(camera),
+        imu_to_cam: None,
     })
 }
 
