@@ -38,14 +38,6 @@ pub enum Platform {
 }
 
 impl Platform {
-    /// The demo's default seed for the platform.
-    fn seed(self) -> u64 {
-        match self {
-            Platform::Phone => 2026,
-            Platform::Mav => 2027,
-        }
-    }
-
     /// The recording's motion, layout and the words for it.
     fn recording(self) -> (MotionPreset, Format, &'static str) {
         match self {
@@ -73,10 +65,9 @@ pub struct DemoArgs {
     /// Frames of the simulated recording.
     #[arg(long, default_value_t = 60)]
     pub frames: usize,
-    /// Seed of the simulation (default: 2026 for the phone; 2027 for the MAV, the first from
-    /// 2026 whose level flight tilts enough for the IMU→camera rotation to be observable).
-    #[arg(long)]
-    pub seed: Option<u64>,
+    /// Seed of the simulation.
+    #[arg(long, default_value_t = 2026)]
+    pub seed: u64,
     /// Output folder (default: `gravcal-demo` in the current folder).
     #[arg(long, default_value = "gravcal-demo")]
     pub out: PathBuf,
@@ -145,7 +136,7 @@ pub fn run(a: &DemoArgs) -> Result<(), String> {
 
     // 1. A held-out recording.
     let pano = Panorama::load(&pano_path).map_err(|e| e.to_string())?;
-    let seed = a.seed.unwrap_or_else(|| a.platform.seed());
+    let seed = a.seed;
     let name = format!("{}-s{}", pano.name, seed);
     let rec_dir = a.out.join("recordings").join(&name);
     let (preset, format, what) = a.platform.recording();
