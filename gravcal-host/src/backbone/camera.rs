@@ -267,6 +267,17 @@ impl Camera {
                         return Err(fail);
                     }
                 }
+                // Beyond the radius where a strong barrel folds back, Newton may find a root on
+                // the far branch (a ray on the other side of the axis): not the lens's inverse.
+                if let Distortion::RadTan { k1, k2, k3, .. } = self.distortion {
+                    let slope = |r: f64| {
+                        let r2 = r * r;
+                        1.0 + r2 * (3.0 * k1 + r2 * (5.0 * k2 + r2 * 7.0 * k3))
+                    };
+                    if !increasing_up_to(slope, (xn * xn + yn * yn).sqrt()) {
+                        return Err(fail);
+                    }
+                }
                 [xn, yn, 1.0]
             }
             Distortion::Equidistant { k1, k2, k3, k4 } => {
@@ -289,7 +300,13 @@ impl Camera {
                             break;
                         }
                     }
-                    if !(0.0..std::f64::consts::PI).contains(&theta) {
+                    let slope = |t: f64| {
+                        let t2 = t * t;
+                        1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4)))
+                    };
+                    if !(0.0..std::f64::consts::PI).contains(&theta)
+                        || !increasing_up_to(slope, theta)
+                    {
                         return Err(fail);
                     }
                     let s = theta.sin() / td;
@@ -458,6 +475,12 @@ fn read(path: &Path) -> Result<String, CameraError> {
     })
 }
 
+/// Whether a radial distortion whose derivative is `slope` is still increasing everywhere from
+/// the axis out to radius `r` (sampled at 32 radii): the pixel lies on the lens's own branch.
+fn increasing_up_to(slope: impl Fn(f64) -> f64, r: f64) -> bool {
+    (1..=32).all(|i| slope(r * i as f64 / 32.0) > 0.0)
+}
+
 fn distort_radtan(d: Distortion, xn: f64, yn: f64) -> (f64, f64) {
     match d {
         Distortion::RadTan { k1, k2, p1, p2, k3 } => {
@@ -613,6 +636,40 @@ distortion_model: equidistant\ndistortion_coefficients: [0.0034823894022493434, 
         assert!(Camera::from_intrinsics_csv("1,0,1\n0,inf,1\n0,0,1", 10, 10).is_err());
         assert!(Camera::from_intrinsics_csv("-1,0,1\n0,1,1\n0,0,1", 10, 10).is_err());
         assert!(Camera::new(0, 10, 1.0, 1.0, 0.0, 0.0, Distortion::None).is_err());
+    }
+
+    #[test]
+    fn a_pixel_beyond_the_fold_of_a_strong_barrel_does_not_unproject() {
+        // r (1 − 0.4 r²) folds back at r = 0.91 (distorted radius 0.61): Newton from the pixel
+        // at the image edge (distorted radius 1) used to land on the far branch (r ≈ 1.95, on
+        // the other side of the axis) and call it the ray.
+        let radtan = Distortion::RadTan {
+            k1: -0.4,
+            k2: 0.0,
+            p1: 0.0,
+            p2: 0.0,
+            k3: 0.0,
+        };
+        let c = Camera::new(320, 240, 160.0, 160.0, 160.0, 120.0, radtan).unwrap();
+        assert!(matches!(
+            c.unproject(0.0, 120.0),
+            Err(CameraError::Unproject { .. })
+        ));
+        // Inside the fold it still inverts.
+        let ray = c.unproject(100.0, 120.0).unwrap();
+        let (u, v) = c.project(ray).unwrap();
+        assert!((u - 100.0).abs() < 1e-6 && (v - 120.0).abs() < 1e-6);
+        assert!(ray[0] < 0.0);
+        // The same for a fisheye whose θ(1 − 0.5 θ²) folds back at θ = 0.82 rad.
+        let fisheye = Distortion::Equidistant {
+            k1: -0.5,
+            k2: 0.0,
+            k3: 0.0,
+            k4: 0.0,
+        };
+        let c = Camera::new(320, 240, 160.0, 160.0, 160.0, 120.0, fisheye).unwrap();
+        assert!(c.unproject(0.0, 120.0).is_err());
+        assert!(c.unproject(120.0, 120.0).is_ok());
     }
 
     #[test]
