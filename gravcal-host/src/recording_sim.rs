@@ -31,6 +31,7 @@ use gravcal_nostd::nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use gravcal_nostd::sim::{Profile, SensorModel, SimRng};
 
 use crate::backbone::camera::{Camera, Distortion};
+use crate::backbone::remap::{TargetPinhole, TargetSpec};
 use crate::panorama::{MIRROR_SUFFIX, Panorama};
 use crate::recording::euroc::{self, CameraYaml, PoseSample};
 use crate::recording::stray::{self, FrameOut};
@@ -273,8 +274,35 @@ impl RecordingSpec {
     }
 }
 
-/// Draws the session's camera.
+/// Draws of a camera before the lens is taken to be impossible for the image size.
+const CAMERA_DRAWS: usize = 64;
+
+/// Draws the session's camera: a lens whose distortion cannot be undone at an image edge (a
+/// strong barrel at a wide field of view folds back before it, so the dataset build could not
+/// remap it) is drawn again. A camera that inverts on the first draw consumes
+/// the random stream exactly as before this check existed.
 fn draw_camera(spec: &RecordingSpec, rng: &mut SimRng) -> Result<Camera, RecordingSimError> {
+    for _ in 0..CAMERA_DRAWS {
+        let camera = draw_camera_once(spec, rng)?;
+        if remap_can_undistort(&camera) {
+            return Ok(camera);
+        }
+    }
+    Err(RecordingSimError::Settings(format!(
+        "camera: no lens of {CAMERA_DRAWS} draws inverts over a {}×{} image",
+        spec.width, spec.height
+    )))
+}
+
+/// Whether the dataset build can undistort the camera: the remap to the backbone's input
+/// unprojects the four ends of the principal lines to find the field of view
+/// ([`TargetPinhole::for_source`]), which fails where the lens folds back before the image edge.
+fn remap_can_undistort(camera: &Camera) -> bool {
+    TargetPinhole::for_source(camera, &TargetSpec::default()).is_ok()
+}
+
+/// One draw of a camera.
+fn draw_camera_once(spec: &RecordingSpec, rng: &mut SimRng) -> Result<Camera, RecordingSimError> {
     let (w, h) = (spec.width as f64, spec.height as f64);
     let hfov = rng.range(50.0, 90.0).to_radians();
     let fx = w / 2.0 / (hfov / 2.0).tan();
@@ -609,5 +637,60 @@ mod tests {
         assert!(spec.check().is_err());
         assert_eq!(scene_of("venice_sunset_1k-s12"), "venice_sunset_1k");
         assert_eq!(scene_of("my-scan"), "my-scan");
+    }
+
+    #[test]
+    fn every_drawn_lens_can_be_undistorted_by_the_dataset_build() {
+        // A strong barrel at a wide field of view folds back before the image edge; such draws
+        // were once written and then refused by the dataset build ("the distortion does not
+        // invert there"). Now they are drawn again, and only they.
+        let spec = RecordingSpec {
+            format: Format::Euroc,
+            width: 320,
+            height: 240,
+            ..RecordingSpec::default()
+        };
+        let mut redrawn = 0;
+        for seed in 0..400 {
+            let camera = draw_camera(&spec, &mut SimRng::new(seed, 5)).unwrap();
+            assert!(remap_can_undistort(&camera), "seed {seed}");
+            crate::backbone::remap::RemapTable::new(
+                &camera,
+                &TargetSpec::default(),
+                &crate::backbone::remap::Normalization {
+                    mean: [127.0; 3],
+                    std: [128.0; 3],
+                },
+            )
+            .unwrap();
+            let first = draw_camera_once(&spec, &mut SimRng::new(seed, 5)).unwrap();
+            if first != camera {
+                assert!(
+                    !remap_can_undistort(&first),
+                    "seed {seed}: a good lens redrawn"
+                );
+                redrawn += 1;
+            }
+        }
+        // The check is not vacuous: some first draws fold back (10 of these 400).
+        assert!(redrawn > 0, "no draw needed redrawing");
+        let folding = Camera::new(
+            320,
+            240,
+            160.0 / 45f64.to_radians().tan(),
+            160.0,
+            159.5,
+            119.5,
+            // r (1 − 0.4 r²) folds back at r = 0.91, inside the image's half-width of 1.
+            Distortion::RadTan {
+                k1: -0.40,
+                k2: 0.0,
+                p1: 0.0,
+                p2: 0.0,
+                k3: 0.0,
+            },
+        )
+        .unwrap();
+        assert!(!remap_can_undistort(&folding));
     }
 }
