@@ -1,4 +1,4 @@
-//! Reader of `assets/frames.bin`, written on the host by `gravcal-firmware-assets`
+//! Reader of `frames.bin` (`assets/`, or `assets-mav/` with the `mav` feature), written on the host by `gravcal-firmware-assets`
 //! (gravcal-host/src/firmware_assets.rs, which documents the same layout).
 //!
 //! The feature vectors in it are **real**: EfficientNet-Lite0 features of frames the host
@@ -8,7 +8,7 @@
 //! | offset | size | field |
 //! |---|---|---|
 //! | 0 | 4 | magic `b"GCFR"` |
-//! | 4 | 4 | version `2` |
+//! | 4 | 4 | version `3` |
 //! | 8 | 4 | `n_frames` |
 //! | 12 | 4 | `C` of the int8 heads |
 //! | 16 | 4 | `C_small` of the f32 heads (they read the first `C_small` features) |
@@ -17,7 +17,8 @@
 //! | 28 | 4 | simulator duration, s (f32) |
 //! | 32 | 36 | `R_imu→cam`, 9 f32 row-major |
 //! | 68 | 4 | feature scale (f32): `f = q · scale` |
-//! | 72 | … | `n_frames` records |
+//! | 72 | 4 | platform: 0 phone (hand-held), 1 MAV (multirotor cruise); see `imu_source` |
+//! | 76 | … | `n_frames` records |
 //!
 //! A record: `imu_index` (u32, the sample after whose update the frame is taken), `g_imu` of the
 //! host's Mahony (3 f32), `g_prior_cam = R g_imu` (3 f32), the true gravity `g_true_cam` (3 f32),
@@ -27,7 +28,7 @@
 /// f32 values of one expected-output set.
 pub const EXPECTED_LEN: usize = 18;
 /// Header size.
-pub const HEADER_LEN: usize = 72;
+pub const HEADER_LEN: usize = 76;
 
 /// Expected outputs of one inference, in record order.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -99,6 +100,8 @@ pub struct Header {
     pub r_imu_to_cam: [f32; 9],
     /// Feature scale.
     pub feature_scale: f32,
+    /// The simulated platform of the stream.
+    pub platform: crate::imu_source::Platform,
 }
 
 /// One frame record, viewed in place.
@@ -125,8 +128,20 @@ pub struct Frame<'a> {
 pub enum GoldenError {
     /// Wrong magic or version.
     BadHeader,
+    /// A platform id this firmware does not know.
+    UnknownPlatform(u32),
     /// Length does not match the header.
     BadLength,
+}
+
+impl core::fmt::Display for GoldenError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            GoldenError::BadHeader => f.write_str("not a frames file of version 3 (magic GCFR)"),
+            GoldenError::UnknownPlatform(id) => write!(f, "unknown platform id {id}"),
+            GoldenError::BadLength => f.write_str("length does not match the header"),
+        }
+    }
 }
 
 fn u32_at(b: &[u8], off: usize) -> u32 {
@@ -152,9 +167,12 @@ pub struct Golden<'a> {
 impl<'a> Golden<'a> {
     /// Validates the header and the length.
     pub fn parse(bytes: &'a [u8]) -> Result<Self, GoldenError> {
-        if bytes.len() < HEADER_LEN || &bytes[0..4] != b"GCFR" || u32_at(bytes, 4) != 2 {
+        if bytes.len() < HEADER_LEN || &bytes[0..4] != b"GCFR" || u32_at(bytes, 4) != 3 {
             return Err(GoldenError::BadHeader);
         }
+        let id = u32_at(bytes, 72);
+        let platform =
+            crate::imu_source::Platform::from_id(id).ok_or(GoldenError::UnknownPlatform(id))?;
         let header = Header {
             n_frames: u32_at(bytes, 8) as usize,
             features: u32_at(bytes, 12) as usize,
@@ -164,6 +182,7 @@ impl<'a> Golden<'a> {
             duration_s: f32_at(bytes, 28),
             r_imu_to_cam: core::array::from_fn(|i| f32_at(bytes, 32 + 4 * i)),
             feature_scale: f32_at(bytes, 68),
+            platform,
         };
         let record_len = 4 + 36 + header.features.div_ceil(4) * 4 + 8 * EXPECTED_LEN;
         if bytes.len() != HEADER_LEN + header.n_frames * record_len

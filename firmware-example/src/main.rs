@@ -1,12 +1,14 @@
 //! GravCal on a Cortex-M4F (STM32F405, run in QEMU's `netduinoplus2`).
 //!
 //! At the IMU rate: the seeded gravcal-nostd simulator drives a simulated MPU-6050 on an
-//! `embedded-hal` I2C bus; the real driver reads it back (identity check, configuration,
+//! `embedded-hal` I2C bus (a phone in the hand, or with the `mav` feature a multirotor in
+//! cruise); the real driver reads it back (identity check, configuration,
 //! 14-byte burst, SI scaling); a Mahony filter runs on those readings, and a second one on the
 //! simulator's float samples directly. At each camera frame: the int8 EfficientNet-Lite0
 //! features of a frame the host rendered from a held-out panorama at the simulator's true
 //! orientation go through the **trained** int8 heads of the shipped model
-//! (`models/default/heads_int8.gchd`, embedded as it is) and the gate fusion, and through
+//! (`models/default/heads_int8.gchd`, or `models/mav/heads_int8.gchd` in the `mav` build,
+//! embedded as it is) and the gate fusion, and through
 //! small synthetic f32 heads (an arithmetic check), and everything is checked against what the
 //! host computed with the same gravcal-nostd code (`assets/`, written by
 //! `gravcal-firmware-assets`):
@@ -47,10 +49,26 @@ use gravcal_nostd::heads::{Features, Scratch};
 use gravcal_nostd::mahony::{Mahony, MahonySample, MahonySettings};
 use gravcal_nostd::nalgebra::{Matrix3, Vector3};
 
-/// The shipped model's trained int8 heads.
+/// The shipped model's trained int8 heads: `models/default` (hand-held phone stream), or with
+/// the `mav` feature `models/mav` (multirotor stream, `assets-mav/`).
+#[cfg(not(feature = "mav"))]
 static HEADS_INT8: &[u8] = include_bytes!("../../models/default/heads_int8.gchd");
+#[cfg(not(feature = "mav"))]
 static HEADS_F32: &[u8] = include_bytes!("../assets/heads_f32.bin");
+#[cfg(not(feature = "mav"))]
 static FRAMES: &[u8] = include_bytes!("../assets/frames.bin");
+#[cfg(feature = "mav")]
+static HEADS_INT8: &[u8] = include_bytes!("../../models/mav/heads_int8.gchd");
+#[cfg(feature = "mav")]
+static HEADS_F32: &[u8] = include_bytes!("../assets-mav/heads_f32.bin");
+#[cfg(feature = "mav")]
+static FRAMES: &[u8] = include_bytes!("../assets-mav/frames.bin");
+/// The model folder the embedded heads come from (printed).
+const MODEL: &str = if cfg!(feature = "mav") {
+    "models/mav"
+} else {
+    "models/default"
+};
 
 /// Absolute tolerance on every f32-heads output against the host.
 const F32_TOL: f32 = 1e-5;
@@ -136,8 +154,19 @@ fn main() -> ! {
 
     sqrt_check::run(&counter);
 
-    let golden = Golden::parse(FRAMES).unwrap_or_else(|e| fail(format_args!("frames.bin: {e:?}")));
+    let golden = Golden::parse(FRAMES).unwrap_or_else(|e| fail(format_args!("frames.bin: {e}")));
     let h = golden.header;
+    if h.platform != imu_source::Platform::BUILT {
+        fail(format_args!(
+            "frames.bin is the {} stream, this build is for {}",
+            h.platform.name(),
+            imu_source::Platform::BUILT.name()
+        ));
+    }
+    out::line(format_args!(
+        "platform: {} ({MODEL}/heads_int8.gchd)",
+        h.platform.name()
+    ));
     let blob_q =
         HeadsBlob::parse(HEADS_INT8).unwrap_or_else(|e| fail(format_args!("heads_int8.gchd: {e}")));
     let blob_f =
@@ -200,7 +229,7 @@ fn main() -> ! {
     // Angle to the true gravity of the prior and of the fused output, degrees: sum and worst.
     let (mut prior_err, mut fused_err) = ((0.0f32, 0.0f32), (0.0f32, 0.0f32));
 
-    for (i, s) in imu_source::imu_samples(h.seed, h.duration_s).enumerate() {
+    for (i, s) in imu_source::imu_samples(h.platform, h.seed, h.duration_s).enumerate() {
         let dt = match prev_t {
             Some(p) => (s.t_s - p) as f32,
             None => (1.0 / imu_source::RATE_HZ) as f32,

@@ -19,9 +19,12 @@ pub fn firmware_elf() -> PathBuf {
         })
 }
 
-/// `firmware-example/assets/`.
+/// The asset folder of the ELF under test: `$GRAVCAL_FIRMWARE_ASSETS` (e.g.
+/// `firmware-example/assets-mav` for the `mav` build), else `firmware-example/assets/`.
 pub fn assets_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets")
+    std::env::var_os("GRAVCAL_FIRMWARE_ASSETS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets"))
 }
 
 /// What one QEMU run gave: the exit code, semihosting stdout and the USART2 bytes.
