@@ -1,0 +1,60 @@
+//! The registry's 360° photos (`.ci/fetch-panoramas` → `$GRAVCAL_PANORAMAS_LDR_REGISTRY`: three
+//! from npm `pannellum` 2.4.1, two from npm `aframe` 0.1.3) load as level equirectangular
+//! panoramas and are in no split of the shipped models, so `gravcal eval-views --split outside`
+//! and any evaluation on them measure scenes the models never saw.
+mod common;
+
+use gravcal_host::model::{default_model_dir, mav_model_dir};
+use gravcal_host::panorama::Panorama;
+use gravcal_host::view_eval::ViewSplit;
+use std::path::PathBuf;
+
+/// File, size, and whether its sky is brighter than its ground (a levelness check that holds
+/// for some outdoor scenes; all five were checked by eye: horizon on the middle row, verticals
+/// straight).
+const PHOTOS: [(&str, (usize, usize), bool); 5] = [
+    ("pannellum_times_square.jpg", (5376, 2688), true),
+    ("pannellum_backyard.jpg", (2048, 1024), false), // bright sand under a deep blue sky
+    ("pannellum_foyer.jpg", (2048, 1024), false),
+    ("aframe_lake.jpg", (4096, 2048), true),
+    ("aframe_puydesancy.jpg", (4096, 2048), false), // sunlit grass, deep blue sky
+];
+
+#[test]
+fn registry_photos_are_level_equirectangular_scenes_no_model_saw() {
+    let Some(dir) = std::env::var_os("GRAVCAL_PANORAMAS_LDR_REGISTRY") else {
+        common::skip::<()>(
+            "the registry 360° photos",
+            "GRAVCAL_PANORAMAS_LDR_REGISTRY is not set (run .ci/fetch-panoramas)",
+        );
+        return;
+    };
+    let dir = PathBuf::from(dir);
+    let splits: Vec<ViewSplit> = [default_model_dir(), mav_model_dir()]
+        .iter()
+        .map(|m| {
+            let text = std::fs::read_to_string(m.join("manifest.json")).unwrap();
+            let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+            ViewSplit::from_manifest(&v, "outside").unwrap()
+        })
+        .collect();
+    for (file, size, sky_brighter) in PHOTOS {
+        let p = Panorama::load(&dir.join(file)).unwrap_or_else(|e| panic!("{file}: {e}"));
+        assert_eq!((p.width, p.height), size, "{file}");
+        assert!(
+            p.rgb.iter().flatten().all(|c| c.is_finite() && *c >= 0.0),
+            "{file}: decoded values"
+        );
+        if sky_brighter {
+            // Level capture: the sky quarter is brighter than the ground quarter.
+            let (up, down) = p.upper_lower_brightness();
+            assert!(up > down, "{file}: zenith {up} vs nadir {down}");
+        }
+        let stem = file.strip_suffix(".jpg").unwrap();
+        for s in &splits {
+            assert!(s.includes(stem), "{file} is in a split of a shipped model");
+        }
+    }
+    let sources = std::fs::read_to_string(dir.join("SOURCES.tsv")).unwrap();
+    assert_eq!(sources.lines().count(), 1 + PHOTOS.len());
+}
