@@ -55,8 +55,11 @@ use gravcal_nostd::nalgebra::{Matrix3, Vector3};
 static HEADS_INT8: &[u8] = include_bytes!("../../models/default/heads_int8.gchd");
 #[cfg(not(feature = "mav"))]
 static HEADS_F32: &[u8] = include_bytes!("../assets/heads_f32.bin");
-#[cfg(not(feature = "mav"))]
+#[cfg(not(any(feature = "mav", feature = "inject-wrong-platform")))]
 static FRAMES: &[u8] = include_bytes!("../assets/frames.bin");
+/// Negative test: the phone build given the drone build's frames must refuse them.
+#[cfg(all(not(feature = "mav"), feature = "inject-wrong-platform"))]
+static FRAMES: &[u8] = include_bytes!("../assets-mav/frames.bin");
 #[cfg(feature = "mav")]
 static HEADS_INT8: &[u8] = include_bytes!("../../models/mav/heads_int8.gchd");
 #[cfg(feature = "mav")]
