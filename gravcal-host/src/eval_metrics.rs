@@ -53,6 +53,12 @@ pub struct FramePrediction {
     pub fused_int8: Option<[f64; 3]>,
     /// The VP estimator.
     pub vp: Option<[f64; 3]>,
+    /// Ours, fused, then refined by the prior-guided vertical vanishing point
+    /// ([`crate::vp_refinement`]): the refined direction where the refinement answered, the
+    /// fused one elsewhere; `None` where the refinement did not run.
+    pub fused_vp: Option<[f64; 3]>,
+    /// Whether the refinement answered (changed the fused direction) on this frame.
+    pub vp_refined: bool,
     /// Under test-time augmentation: the image estimates' spread, degrees
     /// ([`crate::predict::Prediction::img_spread_deg`]).
     pub img_spread_deg: Option<f64>,
@@ -82,6 +88,8 @@ impl FramePrediction {
             corr: None,
             fused_int8: None,
             vp: None,
+            fused_vp: None,
+            vp_refined: false,
             img_spread_deg: None,
         }
     }
@@ -104,11 +112,13 @@ pub enum Method {
     Fused,
     /// Ours, fused, int8 heads.
     FusedInt8,
+    /// Ours, fused, refined by the prior-guided vertical vanishing point.
+    FusedVp,
 }
 
 impl Method {
     /// All methods, in table order.
-    pub const ALL: [Method; 7] = [
+    pub const ALL: [Method; 8] = [
         Method::AssumeUpright,
         Method::VpEstimator,
         Method::ImuPrior,
@@ -116,6 +126,7 @@ impl Method {
         Method::ImageOnly,
         Method::Fused,
         Method::FusedInt8,
+        Method::FusedVp,
     ];
 
     /// Key in `metrics.json`.
@@ -128,6 +139,7 @@ impl Method {
             Method::ImageOnly => "image_only",
             Method::Fused => "fused",
             Method::FusedInt8 => "fused_int8",
+            Method::FusedVp => "fused_vp_refined",
         }
     }
 
@@ -141,6 +153,7 @@ impl Method {
             Method::ImageOnly => "Ours, image-only",
             Method::Fused => "Ours, fused",
             Method::FusedInt8 => "Ours, fused (int8)",
+            Method::FusedVp => "Ours, fused + VP refinement",
         }
     }
 
@@ -154,6 +167,7 @@ impl Method {
             Method::ImageOnly => f.img,
             Method::Fused => f.fused,
             Method::FusedInt8 => f.fused_int8,
+            Method::FusedVp => f.fused_vp,
         }
     }
 
@@ -173,6 +187,7 @@ pub struct PerMethod<T> {
     pub image_only: T,
     pub fused: T,
     pub fused_int8: T,
+    pub fused_vp_refined: T,
 }
 
 impl<T> PerMethod<T> {
@@ -186,6 +201,7 @@ impl<T> PerMethod<T> {
             image_only: f(Method::ImageOnly),
             fused: f(Method::Fused),
             fused_int8: f(Method::FusedInt8),
+            fused_vp_refined: f(Method::FusedVp),
         }
     }
 
@@ -199,6 +215,7 @@ impl<T> PerMethod<T> {
             Method::ImageOnly => &self.image_only,
             Method::Fused => &self.fused,
             Method::FusedInt8 => &self.fused_int8,
+            Method::FusedVp => &self.fused_vp_refined,
         }
     }
 }
@@ -309,9 +326,9 @@ pub struct FusedVsPriorBin {
     pub diff_se: Option<f64>,
 }
 
-/// Fused vs prior per prior-error bin ([`PRIOR_ERROR_BIN_EDGES_DEG`]), frames with a fused
-/// answer only.
-fn fused_vs_prior_bins(frames: &[FramePrediction]) -> Vec<FusedVsPriorBin> {
+/// `method` (fused, or fused + VP refinement) vs prior per prior-error bin
+/// ([`PRIOR_ERROR_BIN_EDGES_DEG`]), frames with an answer of `method` only.
+fn fused_vs_prior_bins(frames: &[FramePrediction], method: Method) -> Vec<FusedVsPriorBin> {
     let mut scene_ids = std::collections::HashMap::<String, usize>::new();
     let e = &PRIOR_ERROR_BIN_EDGES_DEG;
     (0..=e.len())
@@ -319,8 +336,9 @@ fn fused_vs_prior_bins(frames: &[FramePrediction]) -> Vec<FusedVsPriorBin> {
             let (_, _, label) = open_bin_label(b, e, |v| format!("{v}"));
             let (mut diff, mut prior, mut fused, mut scene) = (vec![], vec![], vec![], vec![]);
             for f in frames.iter().filter(|f| open_bin(f.prior_err_deg, e) == b) {
-                let Some(g) = f.fused else { continue };
-                let err = angle_deg(&g, &f.gt);
+                let Some(err) = method.error_deg(f) else {
+                    continue;
+                };
                 let n = scene_ids.len();
                 scene.push(
                     *scene_ids
@@ -384,6 +402,10 @@ pub struct Metrics {
     pub gate_by_nongravity_ratio: Vec<GateBin>,
     /// Fused vs prior error by prior error, with the difference's scene-clustered SE.
     pub fused_vs_prior_by_prior_error: Vec<FusedVsPriorBin>,
+    /// The same for fused + VP refinement; empty where the refinement did not run.
+    pub fused_vp_vs_prior_by_prior_error: Vec<FusedVsPriorBin>,
+    /// Frames on which the VP refinement answered (of those it ran on).
+    pub vp_refined_frames: usize,
     /// Spearman rank correlation of τ with the prior error; `None` with fewer than two frames
     /// with τ or when either has no spread.
     pub spearman_tau_prior_error: Option<f64>,
@@ -427,6 +449,7 @@ fn check_frame(f: &FramePrediction) -> Result<(), MetricsError> {
         ("corr", f.corr),
         ("fused_int8", f.fused_int8),
         ("vp", f.vp),
+        ("fused_vp", f.fused_vp),
     ];
     for (field, v) in vectors {
         if let Some(v) = v {
@@ -610,7 +633,13 @@ impl Metrics {
             tilt_bins,
             gate_by_prior_error,
             gate_by_nongravity_ratio,
-            fused_vs_prior_by_prior_error: fused_vs_prior_bins(frames),
+            fused_vs_prior_by_prior_error: fused_vs_prior_bins(frames, Method::Fused),
+            fused_vp_vs_prior_by_prior_error: if frames.iter().any(|f| f.fused_vp.is_some()) {
+                fused_vs_prior_bins(frames, Method::FusedVp)
+            } else {
+                Vec::new()
+            },
+            vp_refined_frames: frames.iter().filter(|f| f.vp_refined).count(),
             spearman_tau_prior_error: spearman(&taus, &prior_errs),
             spearman_img_spread_img_error: spearman(&spreads, &img_errs),
             int8_vs_f32_deg,

@@ -26,7 +26,8 @@ use crate::eval_metrics::{FramePrediction, Latency};
 use crate::model::Model;
 use crate::predict::{PredictError, predict_features, predict_frame_with};
 use crate::test_time_augmentation::Tta;
-use crate::vp_estimator::{Pinhole, VpSettings, estimate_gravity};
+use crate::vp_estimator::{Pinhole, VpSettings, detect_segments, estimate_from_segments};
+use crate::vp_refinement::{RefineSettings, refine_with_guide};
 
 /// Side of the undistorted view the VP estimator sees, px.
 pub const VP_VIEW: usize = 448;
@@ -63,14 +64,24 @@ pub enum EvalError {
     },
 }
 
-/// The VP estimator's gravity for one frame, `None` when it gives no answer (no image, no
-/// camera, not enough lines).
-pub fn vp_for_frame(
-    image: &Path,
-    table: &RemapTable,
-    settings: &VpSettings,
-    seed: u64,
-) -> Option<[f64; 3]> {
+/// The remap of `camera` to the VP view: [`VP_VIEW`]² pixels, undistorted, unnormalized;
+/// `None` where the camera cannot be remapped.
+pub fn vp_view_table(camera: &crate::backbone::camera::Camera) -> Option<RemapTable> {
+    let spec = TargetSpec {
+        width: VP_VIEW,
+        height: VP_VIEW,
+        ..TargetSpec::default()
+    };
+    let identity = Normalization {
+        mean: [0.0; 3],
+        std: [1.0; 3],
+    };
+    RemapTable::new(camera, &spec, &identity).ok()
+}
+
+/// A frame's image undistorted by `table` (the VP view) in grey levels, with the view's ideal
+/// pinhole; `None` when the image cannot be read or the remap fails.
+pub fn vp_view_for_frame(image: &Path, table: &RemapTable) -> Option<(image::GrayImage, Pinhole)> {
     let frame = load_rgb8(image).ok()?;
     let planar = table
         .apply_to_vec(&frame.data, frame.width, frame.height)
@@ -83,9 +94,37 @@ pub fn vp_for_frame(
         image::Luma([v.clamp(0.0, 255.0) as u8])
     });
     let pin = Pinhole::new(t.fx, t.fy, t.cx, t.cy).ok()?;
-    estimate_gravity(&gray, &pin, settings, seed)
+    Some((gray, pin))
+}
+
+/// The two line-based answers on one frame (output frame; `None`: no answer).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FrameVp {
+    /// The image-only VP estimator.
+    pub vp: Option<[f64; 3]>,
+    /// The vertical vanishing point searched near the guide ([`crate::vp_refinement`]).
+    pub refined: Option<[f64; 3]>,
+}
+
+/// The VP estimator's answer and the prior-guided refinement of `guide` (output frame) on one
+/// frame, from one set of line segments; `None` where the image or the remap fails.
+pub fn vp_and_refinement_for_frame(
+    image: &Path,
+    table: &RemapTable,
+    guide: &[f64; 3],
+    seed: u64,
+) -> Option<FrameVp> {
+    let (gray, pin) = vp_view_for_frame(image, table)?;
+    let settings = VpSettings::default();
+    let segs = detect_segments(&gray, &settings);
+    let vp = estimate_from_segments(&segs, &pin, &settings, seed)
         .ok()
-        .map(|e| [e.g_cam.x, e.g_cam.y, e.g_cam.z])
+        .map(|e| [e.g_cam.x, e.g_cam.y, e.g_cam.z]);
+    let g = gravcal_nostd::nalgebra::Vector3::from(*guide);
+    let refined = refine_with_guide(&segs, &pin, &g, &RefineSettings::default(), seed)
+        .ok()
+        .map(|r| [r.g_cam.x, r.g_cam.y, r.g_cam.z]);
+    Some(FrameVp { vp, refined })
 }
 
 /// Every method on every frame of `split`. `backbone`: for the latency figures, and for the
@@ -121,11 +160,6 @@ pub fn evaluate(
             split.name(),
         ));
     }
-    let vp_settings = VpSettings::default();
-    let identity = Normalization {
-        mean: [0.0; 3],
-        std: [1.0; 3],
-    };
     let sessions: std::collections::BTreeSet<&str> =
         data.rows.iter().map(|r| r.session.as_str()).collect();
     let tables: std::collections::HashMap<&str, RemapTable> = if with_vp {
@@ -133,14 +167,7 @@ pub fn evaluate(
             .iter()
             .filter_map(|s| {
                 let cam = read_camera(dataset, s).ok()?;
-                let spec = TargetSpec {
-                    width: VP_VIEW,
-                    height: VP_VIEW,
-                    ..TargetSpec::default()
-                };
-                RemapTable::new(&cam, &spec, &identity)
-                    .ok()
-                    .map(|t| (*s, t))
+                vp_view_table(&cam).map(|t| (*s, t))
             })
             .collect()
     } else {
@@ -197,9 +224,14 @@ pub fn evaluate(
             fp.corr = Some(p32.g_corr);
             fp.fused_int8 = Some(p8.g_fused);
             fp.img_spread_deg = p32.img_spread_deg;
-            fp.vp = tables
-                .get(r.session.as_str())
-                .and_then(|t| vp_for_frame(Path::new(&r.image), t, &vp_settings, i as u64));
+            if let Some(t) = tables.get(r.session.as_str()) {
+                // The refinement is guided by the fused answer, and falls back to it.
+                let v = vp_and_refinement_for_frame(Path::new(&r.image), t, &p32.g_fused, i as u64)
+                    .unwrap_or_default();
+                fp.vp = v.vp;
+                fp.vp_refined = v.refined.is_some();
+                fp.fused_vp = Some(v.refined.unwrap_or(p32.g_fused));
+            }
             Ok(fp)
         })
         .collect::<Result<_, EvalError>>()?;

@@ -23,7 +23,7 @@ fn draw_err<E: std::fmt::Display>(e: E) -> FigureError {
 }
 
 /// Method colours, in [`Method::ALL`] order.
-const PALETTE: [[u8; 3]; 7] = [
+const PALETTE: [[u8; 3]; 8] = [
     [150, 150, 150],
     [230, 159, 0],
     [86, 180, 233],
@@ -31,6 +31,7 @@ const PALETTE: [[u8; 3]; 7] = [
     [204, 121, 167],
     [213, 94, 0],
     [0, 114, 178],
+    [120, 60, 20],
 ];
 
 fn colour(m: Method) -> RGBColor {

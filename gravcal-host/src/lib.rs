@@ -29,6 +29,7 @@
 //! | [`dataset`] | datasets: frames, labels, priors and cached features; split by session |
 //! | [`view_eval`] | the image branch on views at uniformly random orientations (the probes' protocol) |
 //! | [`vp_estimator`] | the "VP estimator" baseline: LSD segments, RANSAC vertical vanishing point |
+//! | [`vp_refinement`] | the vertical vanishing point searched near a guide (the model's answer), MAP with it |
 
 pub mod atomic;
 pub mod backbone;
@@ -61,3 +62,4 @@ pub mod stats;
 pub mod test_time_augmentation;
 pub mod view_eval;
 pub mod vp_estimator;
+pub mod vp_refinement;

@@ -14,7 +14,7 @@ use crate::eval_metrics::{
 use crate::figures::{FigureError, encode_png, tau_vs_prior_error_chart, tilt_bin_chart};
 
 /// Header of `predictions.csv`.
-pub const PREDICTIONS_HEADER: [&str; 28] = [
+pub const PREDICTIONS_HEADER: [&str; 32] = [
     "frame_id",
     "session",
     "tilt_deg",
@@ -43,6 +43,10 @@ pub const PREDICTIONS_HEADER: [&str; 28] = [
     "vp_y",
     "vp_z",
     "img_spread_deg",
+    "fused_vp_x",
+    "fused_vp_y",
+    "fused_vp_z",
+    "vp_refined",
 ];
 
 /// File names inside the report directory.
@@ -153,6 +157,12 @@ pub fn write_predictions_csv<W: io::Write>(w: W, frames: &[FramePrediction]) -> 
             row.extend((0..3).map(|k| opt(v.map(|v| v[k]))));
         }
         row.push(opt(f.img_spread_deg));
+        row.extend((0..3).map(|k| opt(f.fused_vp.map(|v| v[k]))));
+        row.push(if f.fused_vp.is_some() {
+            u8::from(f.vp_refined).to_string()
+        } else {
+            String::new()
+        });
         csv.write_record(&row)?;
     }
     csv.flush()
@@ -160,6 +170,28 @@ pub fn write_predictions_csv<W: io::Write>(w: W, frames: &[FramePrediction]) -> 
 
 fn cell(v: Option<f64>, digits: usize) -> String {
     v.map_or_else(|| "—".into(), |v| format!("{v:.digits$}"))
+}
+
+fn vs_prior_table(out: &mut String, name: &str, bins: &[crate::eval_metrics::FusedVsPriorBin]) {
+    let _ = writeln!(
+        out,
+        "| Prior error (°) | Frames | Scenes | Prior | {name} | {name} − prior | SE (scenes) |"
+    );
+    let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|");
+    for b in bins {
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {} | {} |",
+            b.label,
+            b.count,
+            b.scenes,
+            cell(b.prior_mean, 2),
+            cell(b.fused_mean, 2),
+            cell(b.diff_mean, 2),
+            cell(b.diff_se, 2)
+        );
+    }
+    out.push('\n');
 }
 
 fn gate_table(out: &mut String, title: &str, first: &str, bins: &[GateBin]) {
@@ -238,25 +270,18 @@ pub fn render_markdown(m: &Metrics, frames: &[FramePrediction]) -> String {
         out,
         "Mean errors (°) of the frames with a fused answer; fused − prior with its standard error clustered by scene (frames of a scene are not independent).\n"
     );
-    let _ = writeln!(
-        out,
-        "| Prior error (°) | Frames | Scenes | Prior | Fused | Fused − prior | SE (scenes) |"
-    );
-    let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|");
-    for b in &m.fused_vs_prior_by_prior_error {
+    vs_prior_table(&mut out, "Fused", &m.fused_vs_prior_by_prior_error);
+    if !m.fused_vp_vs_prior_by_prior_error.is_empty() {
+        let ran = frames.iter().filter(|f| f.fused_vp.is_some()).count();
         let _ = writeln!(
             out,
-            "| {} | {} | {} | {} | {} | {} | {} |",
-            b.label,
-            b.count,
-            b.scenes,
-            cell(b.prior_mean, 2),
-            cell(b.fused_mean, 2),
-            cell(b.diff_mean, 2),
-            cell(b.diff_se, 2)
+            "## Fused + VP refinement vs IMU prior by prior error\n\nThe fused answer refined by \
+             the vertical vanishing point searched near it (`gravcal_host::vp_refinement`); the \
+             refinement answered on {} of {ran} frames and left the fused answer on the others.\n",
+            m.vp_refined_frames
         );
+        vs_prior_table(&mut out, "Fused + VP", &m.fused_vp_vs_prior_by_prior_error);
     }
-    out.push('\n');
 
     gate_table(
         &mut out,
@@ -435,11 +460,75 @@ mod tests {
         let mut csv = Vec::new();
         write_predictions_csv(&mut csv, &frames).unwrap();
         let text = String::from_utf8(csv).unwrap();
-        let first = text.lines().nth(1).unwrap();
-        assert!(
-            first.ends_with(&format!(",{}", frames[0].img_spread_deg.unwrap())),
-            "{first}"
+        let mut rd = csv::Reader::from_reader(text.as_bytes());
+        let first = rd.records().next().unwrap().unwrap();
+        let col = PREDICTIONS_HEADER
+            .iter()
+            .position(|h| *h == "img_spread_deg")
+            .unwrap();
+        assert_eq!(
+            first[col],
+            frames[0].img_spread_deg.unwrap().to_string(),
+            "{first:?}"
         );
+    }
+
+    #[test]
+    fn the_vp_refinement_is_scored_and_written() {
+        use crate::eval_metrics::tests::at;
+        let mut frames = tiny_set();
+        // Without the refinement: no row of its own in the bins, empty cells.
+        let m = Metrics::compute(&frames).unwrap();
+        assert!(m.fused_vp_vs_prior_by_prior_error.is_empty());
+        assert_eq!(m.methods.fused_vp_refined.n, 0);
+        assert!(!render_markdown(&m, &frames).contains("VP refinement vs"));
+        // With it on frames a-d: a refined to 1° (prior 5°), b-d keep their fused answer.
+        for (i, f) in frames.iter_mut().enumerate().take(4) {
+            f.fused_vp = f.fused;
+            if i == 0 {
+                f.fused_vp = Some(at(f.tilt_deg + 1.0));
+                f.vp_refined = true;
+            }
+        }
+        let m = Metrics::compute(&frames).unwrap();
+        assert_eq!(m.vp_refined_frames, 1);
+        let fv = &m.methods.fused_vp_refined;
+        assert_eq!((fv.n, fv.missing), (4, 1));
+        assert!(
+            fv.mean
+                .is_some_and(|v| (v - (1.0 + 4.0 + 6.0 + 1.0) / 4.0).abs() < 1e-9)
+        );
+        let b = &m.fused_vp_vs_prior_by_prior_error[0];
+        assert_eq!(b.count, 1);
+        assert!(b.diff_mean.is_some_and(|d| (d + 4.0).abs() < 1e-9), "{b:?}");
+        let md = render_markdown(&m, &frames);
+        assert!(
+            md.contains("| Ours, fused + VP refinement | 3.00 |"),
+            "{md}"
+        );
+        assert!(md.contains("answered on 1 of 4 frames"), "{md}");
+        assert!(
+            md.contains("| <10 | 1 | 1 | 5.00 | 1.00 | -4.00 | — |"),
+            "{md}"
+        );
+        let mut csv = Vec::new();
+        write_predictions_csv(&mut csv, &frames).unwrap();
+        let mut rd = csv::Reader::from_reader(csv.as_slice());
+        let rows: Vec<csv::StringRecord> = rd.records().map(Result::unwrap).collect();
+        let col = |name: &str| PREDICTIONS_HEADER.iter().position(|h| *h == name).unwrap();
+        assert_eq!(&rows[0][col("vp_refined")], "1");
+        assert_eq!(&rows[1][col("vp_refined")], "0");
+        assert_eq!(&rows[4][col("vp_refined")], "", "no refinement ran on e");
+        assert_eq!(&rows[4][col("fused_vp_x")], "");
+        // A non-finite refined vector is refused like any other.
+        frames[1].fused_vp = Some([f64::NAN, 0.0, 1.0]);
+        assert!(matches!(
+            Metrics::compute(&frames),
+            Err(MetricsError::BadVector {
+                field: "fused_vp",
+                ..
+            })
+        ));
     }
 
     #[test]

@@ -203,18 +203,18 @@ pub fn estimate_gravity(
 
 /// A segment prepared for RANSAC: its interpretation plane and its direction, both in the
 /// normalized image plane.
-struct Prepared {
+pub(crate) struct Prepared {
     /// Unit normal of the plane through the camera centre and the segment (CV frame).
-    normal: Vector3<f64>,
+    pub(crate) normal: Vector3<f64>,
     /// Midpoint in normalized image coordinates.
-    mid: Vector2<f64>,
+    pub(crate) mid: Vector2<f64>,
     /// Unit direction in normalized image coordinates.
-    dir: Vector2<f64>,
+    pub(crate) dir: Vector2<f64>,
     /// Length in pixels (the weight).
-    weight: f64,
+    pub(crate) weight: f64,
 }
 
-fn prepare(segs: &[LineSegment], cam: &Pinhole) -> Vec<Prepared> {
+pub(crate) fn prepare(segs: &[LineSegment], cam: &Pinhole) -> Vec<Prepared> {
     segs.iter()
         .filter(|s| [s.x1, s.y1, s.x2, s.y2].iter().all(|v| v.is_finite()))
         .filter_map(|s| {
@@ -234,7 +234,7 @@ fn prepare(segs: &[LineSegment], cam: &Pinhole) -> Vec<Prepared> {
 }
 
 /// Whether segment `p` points at the vanishing direction `d` within `sin_thr`.
-fn supports(p: &Prepared, d: &Vector3<f64>, sin_thr: f64) -> bool {
+pub(crate) fn supports(p: &Prepared, d: &Vector3<f64>, sin_thr: f64) -> bool {
     // Image of the vanishing point in homogeneous normalized coordinates is `d` itself; the
     // direction from the midpoint towards it is `d.xy − d.z · mid` (valid also at infinity).
     let t = Vector2::new(d.x - d.z * p.mid.x, d.y - d.z * p.mid.y);
@@ -247,7 +247,7 @@ fn supports(p: &Prepared, d: &Vector3<f64>, sin_thr: f64) -> bool {
 
 /// Least-squares vanishing direction of `inliers`: the unit `d` minimizing
 /// `Σ wᵢ (nᵢ·d)²`, the eigenvector of the smallest eigenvalue of `Σ wᵢ nᵢ nᵢᵀ`.
-fn refine(prep: &[Prepared], inliers: &[usize]) -> Option<Vector3<f64>> {
+pub(crate) fn refine(prep: &[Prepared], inliers: &[usize]) -> Option<Vector3<f64>> {
     let mut m = Matrix3::zeros();
     for &i in inliers {
         let n = &prep[i].normal;

@@ -38,6 +38,7 @@ fn demo_runs_end_to_end_and_predict_answers() {
         "imu_prior",
         "fused",
         "fused_int8",
+        "fused_vp_refined",
         "image_only",
         "assume_upright",
     ] {
@@ -79,6 +80,7 @@ fn demo_runs_end_to_end_and_predict_answers() {
         .arg(format!("--gt={},{},{}", row.gt_x, row.gt_y, row.gt_z))
         .arg("--overlay")
         .arg(&overlay)
+        .arg("--vp-refine")
         .output()
         .unwrap();
     assert!(p.status.success(), "{}", String::from_utf8_lossy(&p.stderr));
@@ -100,6 +102,16 @@ fn demo_runs_end_to_end_and_predict_answers() {
         row.prior_err_deg
     );
     assert!(image::open(&overlay).is_ok());
+    // --vp-refine: a refined unit vector, or null where the image has too few lines near the
+    // model's answer; the output error is that of the refined answer where there is one.
+    let refined = &json["g_vp_refined"];
+    if let Some(v) = refined.as_array() {
+        let v: Vec<f64> = v.iter().map(|x| x.as_f64().unwrap()).collect();
+        assert!((v.iter().map(|x| x * x).sum::<f64>().sqrt() - 1.0).abs() < 1e-9);
+    } else {
+        assert!(refined.is_null(), "{json}");
+    }
+    assert!(json["output_error_deg"].as_f64().is_some());
 
     // The test: on the rendered frames, with each prior corrupted by 60° (the truth
     // turned about a horizontal axis), the output is closer to the truth than the prior it was

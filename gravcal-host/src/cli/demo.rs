@@ -218,6 +218,7 @@ pub fn run(a: &DemoArgs) -> Result<(), String> {
         ("IMU prior", &m.imu_prior),
         ("ours, fused", &m.fused),
         ("ours, fused (int8 heads)", &m.fused_int8),
+        ("ours, fused + VP refinement", &m.fused_vp_refined),
         ("ours, image-only", &m.image_only),
         ("VP estimator", &m.vp_estimator),
         ("assume upright", &m.assume_upright),
@@ -233,8 +234,11 @@ pub fn run(a: &DemoArgs) -> Result<(), String> {
         );
     }
     println!(
-        "\nmean gate τ {:.3} (0 trusts the corrected prior, 1 the image)",
-        mean_tau(&frames)
+        "\nmean gate τ {:.3} (0 trusts the corrected prior, 1 the image); the VP refinement \
+         found the vertical near the fused answer on {} of {} frames",
+        mean_tau(&frames),
+        metrics.vp_refined_frames,
+        frames.len()
     );
     if a.platform == Platform::Mav && a.model.is_none() {
         // Why the platform has its own gate: the hand-held default on the same frames.

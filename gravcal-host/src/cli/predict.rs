@@ -43,6 +43,11 @@ pub struct PredictArgs {
     /// folder input, a folder of overlays.
     #[arg(long)]
     pub overlay: Option<PathBuf>,
+    /// Refine the answer with the vertical vanishing point of the image's lines searched near
+    /// it (`gravcal_host::vp_refinement`): the output is the refined direction where the
+    /// image has enough lines near it, the model's answer elsewhere.
+    #[arg(long)]
+    pub vp_refine: bool,
     /// Ground truth gravity `gx,gy,gz`, for the overlay and the error in the output.
     #[arg(long, allow_hyphen_values = true)]
     pub gt: Option<String>,
@@ -55,6 +60,10 @@ struct Output<'a> {
     image: String,
     #[serde(flatten)]
     prediction: &'a gravcal_host::predict::Prediction,
+    /// With `--vp-refine`: the refined direction, `null` where the refinement found no
+    /// vertical near the model's answer.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    g_vp_refined: Option<Option<[f64; 3]>>,
     #[serde(skip_serializing_if = "Option::is_none")]
     prior_error_deg: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -156,18 +165,39 @@ pub fn run(a: &PredictArgs) -> Result<(), String> {
         let (frame, p) = predictor
             .predict_image(&job.image, camera.as_ref(), job.prior, a.int8, a.tta)
             .map_err(|e| format!("{}: {e}", job.image.display()))?;
+        let refined = if a.vp_refine {
+            let cam = match camera {
+                Some(c) => c,
+                None => {
+                    gravcal_host::backbone::camera::Camera::for_photo(frame.width, frame.height)
+                        .map_err(|e| e.to_string())?
+                }
+            };
+            let table = gravcal_host::evaluate::vp_view_table(&cam).ok_or_else(|| {
+                format!("{}: the camera cannot be undistorted", job.image.display())
+            })?;
+            let v = gravcal_host::evaluate::vp_and_refinement_for_frame(
+                &job.image, &table, &p.g_fused, 1,
+            )
+            .ok_or_else(|| format!("{}: cannot read the image", job.image.display()))?;
+            Some(v.refined)
+        } else {
+            None
+        };
+        let output = refined.flatten().unwrap_or(p.g_fused);
         if let Some(o) = &job.overlay {
             let rgb =
                 image::RgbImage::from_raw(frame.width as u32, frame.height as u32, frame.data)
                     .ok_or("overlay: frame buffer size")?;
-            write_overlay(o, &rgb, &p.g_prior, &p.g_fused, job.gt.as_ref())
+            write_overlay(o, &rgb, &p.g_prior, &output, job.gt.as_ref())
                 .map_err(|e| format!("{}: {e}", o.display()))?;
         }
         let out = Output {
             image: job.image.display().to_string(),
             prediction: &p,
+            g_vp_refined: refined,
             prior_error_deg: job.gt.map(|g| angle_deg(&g, &p.g_prior)),
-            output_error_deg: job.gt.map(|g| angle_deg(&g, &p.g_fused)),
+            output_error_deg: job.gt.map(|g| angle_deg(&g, &output)),
         };
         println!(
             "{}",
