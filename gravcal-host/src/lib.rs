@@ -20,6 +20,7 @@
 //! | [`cli_backbone`] | the `assets`, `backbone` and `bench` subcommands |
 //! | [`backbone`] | EfficientNet-Lite0 weights → ONNX → tract, camera models, the fused remap |
 //! | [`panorama`] | equirectangular panoramas (HDR, sRGB photos) sampled in linear light |
+//! | [`panorama_level`] | how far a panorama's zenith is from its scene's vertical lines, and levelling it |
 //! | [`render`] | camera frames rendered from a panorama: lens, antialiasing, blur, exposure, noise, JPEG |
 //! | [`recording_sim`] | simulated Stray / EuRoC recordings rendered from real panoramas |
 //! | [`model`] | a trained model folder: heads in f32 and int8 behind the backbone |
@@ -48,6 +49,7 @@ pub mod labels;
 pub mod model;
 pub mod overlay;
 pub mod panorama;
+pub mod panorama_level;
 pub mod predict;
 pub mod prior;
 pub mod prior_eval;

@@ -28,6 +28,8 @@ enum Command {
     Simulate(cli::simulate::SimulateArgs),
     /// Furnished rooms as HDR panoramas: procedural indoor scenes for training.
     ProceduralScenes(cli::procedural_scenes::ProceduralScenesArgs),
+    /// How level each panorama is: the tilt of its zenith from the scene's vertical lines.
+    PanoramaLevel(cli::panorama_level::PanoramaLevelArgs),
     /// Corrected gravity and confidence for an image and its IMU prior.
     Predict(cli::predict::PredictArgs),
     /// Table 1, tilt bins and gate diagnostics of a model on a dataset split.
@@ -63,6 +65,7 @@ fn main() -> std::process::ExitCode {
         Command::ProceduralScenes(a) => cli::procedural_scenes::run(&a),
         Command::Dataset(c) => cli::dataset::run(&c),
         Command::Model(c) => cli::model::run(&c),
+        Command::PanoramaLevel(a) => cli::panorama_level::run(&a),
         Command::Predict(a) => cli::predict::run(&a),
         Command::Eval(a) => cli::eval::run(&a),
         Command::EvalViews(a) => cli::eval_views::run(&a),

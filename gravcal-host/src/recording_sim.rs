@@ -170,6 +170,10 @@ pub struct RecordingSpec {
     /// drawn from a random stream of its own, so the session (motion, IMU, exposure, noise)
     /// is the one rendered without it.
     pub colour_jitter: bool,
+    /// Level each panorama first ([`crate::panorama_level::auto_level`]: measured once per
+    /// panorama from its vertical lines, corrected where the measurement is repeatable and the
+    /// tilt at least 0.5°), so that the labels hold for photos taken off level.
+    pub level: bool,
 }
 
 /// Largest white-balance error of [`RecordingSpec::colour_jitter`], in stops (±0.35: ±27 %).
@@ -190,6 +194,7 @@ impl Default for RecordingSpec {
             video: false,
             mirror: false,
             colour_jitter: false,
+            level: false,
         }
     }
 }
@@ -564,10 +569,29 @@ pub fn simulate_recordings(
         path: out.to_path_buf(),
         source,
     })?;
+    // With `level`, each panorama's vertical is measured once, before any session.
+    let verticals: Vec<Option<Vector3<f64>>> = if spec.level {
+        panoramas
+            .par_iter()
+            .map(|p| {
+                let pano = Panorama::load(p).ok()?;
+                let (_, m, applied) = crate::panorama_level::auto_level(
+                    pano,
+                    &crate::panorama_level::LevelSettings::default(),
+                );
+                m.ok()
+                    .filter(|_| applied)
+                    .map(|l| Vector3::from(l.vertical))
+            })
+            .collect()
+    } else {
+        vec![None; panoramas.len()]
+    };
     let outcomes = (0..sessions)
         .into_par_iter()
         .map(|i| {
             let path = &panoramas[order[i % order.len()]];
+            let vertical = verticals[order[i % order.len()]];
             let s = session_seed(seed, i);
             let stem = path
                 .file_stem()
@@ -580,6 +604,10 @@ pub fn simulate_recordings(
             } else {
                 Panorama::load(path)
                     .map_err(|e| e.to_string())
+                    .map(|pano| match vertical {
+                        Some(v) => crate::panorama_level::leveled(&pano, &v),
+                        None => pano,
+                    })
                     .and_then(|pano| {
                         simulate_recording(&pano, &root, s, spec).map_err(|e| e.to_string())
                     })

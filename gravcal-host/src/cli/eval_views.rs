@@ -44,6 +44,9 @@ pub struct EvalViewsArgs {
     /// quarter turns (`gravcal_host::test_time_augmentation`; 1, 2, 4 or 8 backbone passes).
     #[arg(long, value_enum, default_value = "none")]
     pub tta: Tta,
+    /// Level each panorama first (as `gravcal simulate --level`).
+    #[arg(long)]
+    pub level: bool,
     #[command(flatten)]
     pub backbone: BackboneArg,
 }
@@ -96,7 +99,20 @@ pub fn run(a: &EvalViewsArgs) -> Result<(), String> {
     };
     let mut all = Vec::new();
     for (i, f) in files.iter().enumerate() {
-        let pano = Panorama::load(f).map_err(|e| format!("{}: {e}", f.display()))?;
+        let mut pano = Panorama::load(f).map_err(|e| format!("{}: {e}", f.display()))?;
+        if a.level {
+            let (p, m, applied) = gravcal_host::panorama_level::auto_level(
+                pano,
+                &gravcal_host::panorama_level::LevelSettings::default(),
+            );
+            pano = p;
+            if let (Ok(l), true) = (m, applied) {
+                eprintln!(
+                    "eval-views: {} levelled (tilt {:.2}°)",
+                    pano.name, l.tilt_deg
+                );
+            }
+        }
         eprintln!("eval-views: {} ({}/{})", pano.name, i + 1, files.len());
         all.extend(evaluate_panorama(&predictor, &pano, &opts).map_err(|e| e.to_string())?);
     }

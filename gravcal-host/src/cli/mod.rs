@@ -5,6 +5,7 @@ pub mod demo_imu;
 pub mod eval;
 pub mod eval_views;
 pub mod model;
+pub mod panorama_level;
 pub mod predict;
 pub mod prior;
 pub mod procedural_scenes;

@@ -164,6 +164,11 @@ pub struct SimulateArgs {
     /// stops of green), from its own random stream (the session is otherwise unchanged).
     #[arg(long)]
     pub colour_jitter: bool,
+    /// Level each panorama before rendering (`gravcal panorama-level`'s measurement, applied
+    /// where it is repeatable and the tilt is at least 0.5°): for 360° photos taken off level,
+    /// whose labels would otherwise be off by the tilt. Off by default (the shipped recipes).
+    #[arg(long)]
+    pub level: bool,
 }
 
 /// Recording layouts.
@@ -207,6 +212,7 @@ pub fn run_simulate(args: &SimulateArgs) -> Result<(), String> {
         video: args.video,
         mirror: args.mirror,
         colour_jitter: args.colour_jitter,
+        level: args.level,
     };
     let bar = indicatif::ProgressBar::new(args.sessions as u64);
     bar.set_style(
