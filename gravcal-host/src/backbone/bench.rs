@@ -1,5 +1,6 @@
-//! Latency measurement for `gravcal bench`: the remap of a 1920×1440 frame to 224×224 and
-//! the backbone per image at batch 1 and 8, with 1 and 2 threads.
+//! Latency measurement for `gravcal bench`: the remap of a 1920×1440 frame to 224×224, the
+//! backbone per image at batch 1 and 8, with 1 and 2 threads, and the vanishing-point
+//! refinement of one 448×448 view of a procedural room.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -51,6 +52,11 @@ pub struct BenchReport {
     pub remap_ms: Stats,
     /// `batch{B}_threads{T}` → per-image milliseconds.
     pub backbone_ms: BTreeMap<String, Stats>,
+    /// The vanishing-point refinement of one view ([`bench_vp_refinement`]), one thread.
+    pub vp_refinement_ms: Stats,
+    /// Line segments of that view, and whether the refinement answered on it.
+    pub vp_refinement_segments: usize,
+    pub vp_refinement_answered: bool,
 }
 
 /// Why the benchmark failed.
@@ -133,6 +139,67 @@ pub fn bench_backbone(
     Ok(Stats::of(&mut t))
 }
 
+/// Times the vanishing-point refinement ([`crate::vp_refinement`]) on one 448×448 view of
+/// procedural room 0 of seed 1 (`gravcal procedural-scenes`), rendered rolled 8° and pitched
+/// 12°, guided 5° off the truth: LSD segments, then RANSAC and the MAP fit, `iters` runs after
+/// one warm-up. Also returns the view's segment count and whether it answered.
+pub fn bench_vp_refinement(iters: usize) -> (Stats, usize, bool) {
+    use crate::vp_estimator::{Pinhole, VpSettings, detect_segments};
+    use crate::vp_refinement::{RefineSettings, refine_with_guide};
+    use gravcal_nostd::nalgebra::{UnitQuaternion, Vector3};
+    let pano = crate::procedural_scene::Room::generate(1, 0).render(1024, "bench-room".into());
+    let n = crate::evaluate::VP_VIEW;
+    let f = (n as f64 / 2.0) / 35f64.to_radians().tan();
+    let c = (n as f64 - 1.0) / 2.0;
+    let (Ok(cam), Ok(pin)) = (
+        Camera::new(n, n, f, f, c, c, Distortion::None),
+        Pinhole::new(f, f, c, c),
+    ) else {
+        return (Stats::of(&mut []), 0, false);
+    };
+    let mut rng = gravcal_nostd::sim::SimRng::new(1, 0x6265);
+    let table = crate::render::RayTable::new(&cam, 1, &mut rng);
+    let settings = crate::render::RenderSettings {
+        blur_steps: 1,
+        ..Default::default()
+    };
+    let vp = VpSettings::default();
+    // Of eight yaws, the view with the most segments; pitched up 12° and rolled 8°
+    // (CV camera → Z-up world).
+    let (q, gray) = (0..8)
+        .map(|k| {
+            let level = crate::panorama_level::view_orientation(45.0 * k as f64, 12.0);
+            let q = level * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 8f64.to_radians());
+            let img =
+                crate::render::render(&pano, &table, &q, &Vector3::zeros(), &settings, &mut rng);
+            let gray = image::GrayImage::from_fn(img.width(), img.height(), |x, y| {
+                let p = img.get_pixel(x, y).0;
+                image::Luma([((u16::from(p[0]) + u16::from(p[1]) + u16::from(p[2])) / 3) as u8])
+            });
+            (q, gray)
+        })
+        .max_by_key(|(_, g)| detect_segments(g, &vp).len())
+        .expect("eight views");
+    // Gravity in the output frame (X right, Y forward, Z up) from the CV-frame world down.
+    let down_cv = q.inverse() * Vector3::new(0.0, 0.0, -1.0);
+    let truth = Vector3::new(down_cv.x, down_cv.z, -down_cv.y);
+    let guide = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 5f64.to_radians()) * truth;
+    let rs = RefineSettings::default();
+    let run = || {
+        let segs = detect_segments(&gray, &vp);
+        let r = refine_with_guide(&segs, &pin, &guide, &rs, 1);
+        (segs.len(), r.is_ok())
+    };
+    let (segments, answered) = run();
+    let mut t = Vec::with_capacity(iters);
+    for _ in 0..iters {
+        let start = Instant::now();
+        std::hint::black_box(run());
+        t.push(start.elapsed().as_secs_f64() * 1e3);
+    }
+    (Stats::of(&mut t), segments, answered)
+}
+
 /// The whole `gravcal bench` measurement.
 pub fn run_bench(
     path: &Path,
@@ -159,9 +226,14 @@ pub fn run_bench(
             backbone_ms.insert(format!("batch{batch}_threads{threads}"), s);
         }
     }
+    let (vp_refinement_ms, vp_refinement_segments, vp_refinement_answered) =
+        bench_vp_refinement(backbone_iters);
     Ok(BenchReport {
         remap_ms,
         backbone_ms,
+        vp_refinement_ms,
+        vp_refinement_segments,
+        vp_refinement_answered,
     })
 }
 
@@ -169,12 +241,12 @@ impl BenchReport {
     /// A plain-text table.
     pub fn table(&self) -> String {
         let mut s = format!(
-            "{:<34} {:>9} {:>9} {:>9}\n",
+            "{:<42} {:>9} {:>9} {:>9}\n",
             "stage (ms per image)", "min", "median", "max"
         );
         let mut line = |name: &str, st: &Stats| {
             s.push_str(&format!(
-                "{name:<34} {:>9.3} {:>9.3} {:>9.3}\n",
+                "{name:<42} {:>9.3} {:>9.3} {:>9.3}\n",
                 st.min, st.median, st.max
             ));
         };
@@ -185,6 +257,18 @@ impl BenchReport {
         for (k, v) in &self.backbone_ms {
             line(&format!("backbone {k}"), v);
         }
+        line(
+            &format!(
+                "VP refinement 448x448 ({} segs, {})",
+                self.vp_refinement_segments,
+                if self.vp_refinement_answered {
+                    "answered"
+                } else {
+                    "no answer"
+                }
+            ),
+            &self.vp_refinement_ms,
+        );
         s
     }
 }
@@ -282,6 +366,9 @@ mod tests {
         let report = BenchReport {
             remap_ms: st,
             backbone_ms: BTreeMap::from([("batch1_threads1".to_string(), st)]),
+            vp_refinement_ms: st,
+            vp_refinement_segments: 120,
+            vp_refinement_answered: true,
         };
         let t = report.table();
         let kernel = if cfg!(target_arch = "x86_64") {
@@ -294,7 +381,21 @@ mod tests {
             "{t}"
         );
         assert!(t.contains("backbone batch1_threads1"), "{t}");
-        assert_eq!(t.lines().count(), 3, "{t}");
+        assert!(
+            t.contains("VP refinement 448x448 (120 segs, answered)"),
+            "{t}"
+        );
+        assert_eq!(t.lines().count(), 4, "{t}");
+    }
+
+    #[test]
+    fn the_vp_refinement_bench_answers_on_its_room() {
+        let (st, segments, answered) = bench_vp_refinement(1);
+        assert!(
+            answered && segments >= 20,
+            "{segments} segments, answered {answered}"
+        );
+        assert!(st.min > 0.0 && st.max.is_finite());
     }
 
     #[test]
