@@ -22,7 +22,7 @@ use gravcal_nostd::sim::SimRng;
 use crate::backbone::camera::{Camera, Distortion};
 use crate::panorama::Panorama;
 use crate::render::{RayTable, RenderSettings, render};
-use crate::vp_estimator::{Pinhole, VpSettings, detect_segments};
+use crate::vp_estimator::{Pinhole, VpSettings, best_plane_intersection, detect_segments};
 
 /// Settings of the levelness check; the defaults are documented per field.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -230,27 +230,14 @@ fn fit_vertical(
     };
     let score = |idx: &[usize]| idx.iter().map(|&i| segs[i].weight).sum::<f64>();
     let up = |v: Vector3<f64>| if v.z < 0.0 { -v } else { v };
-    let n = cand.len() as u64;
-    let mut best: Option<(f64, Vector3<f64>)> = None;
-    for _ in 0..s.ransac_iterations {
-        let a = cand[(rng.next_u64() % n) as usize];
-        let b = cand[(rng.next_u64() % n) as usize];
-        if a == b {
-            continue;
-        }
-        let Some(v) = segs[a].normal.cross(&segs[b].normal).try_normalize(1e-9) else {
-            continue;
-        };
-        let v = up(v);
-        if v.z < cos_cone {
-            continue;
-        }
-        let sc = score(&inliers(&v));
-        if best.is_none_or(|(bs, _)| sc > bs) {
-            best = Some((sc, v));
-        }
-    }
-    let (_, mut v) = best?;
+    let mut v = best_plane_intersection(
+        |i| segs[i].normal,
+        &cand,
+        s.ransac_iterations,
+        rng,
+        |v| Some(up(v)).filter(|v| v.z >= cos_cone),
+        |v| score(&inliers(v)),
+    )?;
     let mut inl = inliers(&v);
     for _ in 0..5 {
         let mut m = Matrix3::zeros();

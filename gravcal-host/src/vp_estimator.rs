@@ -259,6 +259,45 @@ pub(crate) fn refine(prep: &[Prepared], inliers: &[usize]) -> Option<Vector3<f64
     d.try_normalize(1e-12)
 }
 
+/// RANSAC over pairs of planes: each of `iterations` hypotheses is the intersection
+/// `nₐ × n_b` (unit) of the planes of two indices drawn from `cand` (`normal(i)` is plane `i`'s
+/// unit normal), passed through `accept` (which may orient it, or reject it with `None`) and
+/// scored by `score`; returns the best-scoring hypothesis (the first of equal scores). The
+/// draws come from `rng` in a fixed order, so a seed gives one answer.
+pub(crate) fn best_plane_intersection(
+    normal: impl Fn(usize) -> Vector3<f64>,
+    cand: &[usize],
+    iterations: usize,
+    rng: &mut SimRng,
+    accept: impl Fn(Vector3<f64>) -> Option<Vector3<f64>>,
+    score: impl Fn(&Vector3<f64>) -> f64,
+) -> Option<Vector3<f64>> {
+    if cand.is_empty() {
+        return None;
+    }
+    let n = cand.len() as u64;
+    let mut best: Option<(f64, Vector3<f64>)> = None;
+    for _ in 0..iterations {
+        let a = cand[(rng.next_u64() % n) as usize];
+        let b = cand[(rng.next_u64() % n) as usize];
+        if a == b {
+            continue;
+        }
+        let Some(d) = normal(a)
+            .cross(&normal(b))
+            .try_normalize(1e-9)
+            .and_then(&accept)
+        else {
+            continue;
+        };
+        let s = score(&d);
+        if best.is_none_or(|(bs, _)| s > bs) {
+            best = Some((s, d));
+        }
+    }
+    best.map(|(_, d)| d)
+}
+
 /// One vanishing point: direction (CV frame, unit) and its inlier indices.
 struct Vp {
     dir: Vector3<f64>,
@@ -283,23 +322,14 @@ fn ransac(
             .collect()
     };
     let score = |idx: &[usize]| idx.iter().map(|&i| prep[i].weight).sum::<f64>();
-    let mut best: Option<(f64, Vector3<f64>)> = None;
-    let n = active.len() as u64;
-    for _ in 0..settings.ransac_iterations {
-        let a = active[(rng.next_u64() % n) as usize];
-        let b = active[(rng.next_u64() % n) as usize];
-        if a == b {
-            continue;
-        }
-        let Some(d) = prep[a].normal.cross(&prep[b].normal).try_normalize(1e-9) else {
-            continue;
-        };
-        let s = score(&inliers_of(&d));
-        if best.is_none_or(|(bs, _)| s > bs) {
-            best = Some((s, d));
-        }
-    }
-    let (_, mut dir) = best?;
+    let mut dir = best_plane_intersection(
+        |i| prep[i].normal,
+        active,
+        settings.ransac_iterations,
+        rng,
+        Some,
+        |d| score(&inliers_of(d)),
+    )?;
     let mut inliers = inliers_of(&dir);
     // Refine on the inliers, re-select them, twice more.
     for _ in 0..3 {
@@ -369,15 +399,17 @@ pub fn estimate_from_segments(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn cam() -> Pinhole {
+    /// A 320×240 pinhole, f = 300 px.
+    pub(crate) fn cam() -> Pinhole {
         Pinhole::new(300.0, 300.0, 159.5, 119.5).unwrap()
     }
 
-    /// Segments that all point at the image of `d` (CV frame), spread over the image.
-    fn segments_towards(
+    /// Segments 0.1 (normalized) long that all point at the image of `d` (CV frame), spread
+    /// over the image.
+    pub(crate) fn segments_towards(
         d: &Vector3<f64>,
         cam: &Pinhole,
         n: usize,

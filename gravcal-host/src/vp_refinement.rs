@@ -18,7 +18,9 @@
 use gravcal_nostd::nalgebra::Vector3;
 use gravcal_nostd::sim::SimRng;
 
-use crate::vp_estimator::{LineSegment, Pinhole, VpError, prepare, refine, supports};
+use crate::vp_estimator::{
+    LineSegment, Pinhole, VpError, best_plane_intersection, prepare, refine, supports,
+};
 
 /// Settings of the refinement; the defaults are documented per field.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -154,31 +156,19 @@ pub fn refine_with_guide(
     let in_cone = |d: &Vector3<f64>| d.dot(&d0) >= cos_cone;
     let oriented = |d: Vector3<f64>| if d.dot(&d0) < 0.0 { -d } else { d };
     let mut rng = SimRng::new(seed, 0x5652);
-    let n = cand.len() as u64;
-    let mut best: Option<(f64, Vector3<f64>)> = None;
-    for _ in 0..settings.ransac_iterations {
-        let a = cand[(rng.next_u64() % n) as usize];
-        let b = cand[(rng.next_u64() % n) as usize];
-        if a == b {
-            continue;
-        }
-        let Some(d) = prep[a].normal.cross(&prep[b].normal).try_normalize(1e-9) else {
-            continue;
-        };
-        let d = oriented(d);
-        if !in_cone(&d) {
-            continue;
-        }
-        let s = score(&inliers_of(&d));
-        if best.is_none_or(|(bs, _)| s > bs) {
-            best = Some((s, d));
-        }
-    }
     let no_vp = VpError::NoVanishingPoint {
         segments: cand.len(),
         needed,
     };
-    let (_, mut dir) = best.ok_or(no_vp.clone())?;
+    let mut dir = best_plane_intersection(
+        |i| prep[i].normal,
+        &cand,
+        settings.ransac_iterations,
+        &mut rng,
+        |d| Some(oriented(d)).filter(in_cone),
+        |d| score(&inliers_of(d)),
+    )
+    .ok_or(no_vp.clone())?;
     let mut inliers = inliers_of(&dir);
     for _ in 0..3 {
         if inliers.len() < 2 {
@@ -275,35 +265,7 @@ fn map_fit(
 mod tests {
     use super::*;
     use crate::vp_estimator::VpError;
-
-    fn cam() -> Pinhole {
-        Pinhole::new(300.0, 300.0, 159.5, 119.5).unwrap()
-    }
-
-    /// Segments 0.1 (normalized) long that point at the image of `d` (CV frame), spread over
-    /// the image.
-    fn segments_towards(
-        d: &Vector3<f64>,
-        cam: &Pinhole,
-        n: usize,
-        rng: &mut SimRng,
-    ) -> Vec<LineSegment> {
-        (0..n)
-            .map(|_| {
-                let (u, v) = (rng.range(20.0, 300.0), rng.range(20.0, 220.0));
-                let p = cam.ray(u, v);
-                let t = gravcal_nostd::nalgebra::Vector2::new(d.x - d.z * p.x, d.y - d.z * p.y)
-                    .normalize()
-                    * 0.1;
-                LineSegment {
-                    x1: u,
-                    y1: v,
-                    x2: u + t.x * cam.fx,
-                    y2: v + t.y * cam.fy,
-                }
-            })
-            .collect()
-    }
+    use crate::vp_estimator::tests::{cam, segments_towards};
 
     /// Output-frame gravity of a CV-frame vanishing direction.
     fn g_of(d: &Vector3<f64>) -> Vector3<f64> {

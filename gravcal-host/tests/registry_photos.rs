@@ -20,16 +20,22 @@ const PHOTOS: [(&str, (usize, usize), bool); 5] = [
     ("aframe_puydesancy.jpg", (4096, 2048), false), // sunlit grass, deep blue sky
 ];
 
-#[test]
-fn registry_photos_are_equirectangular_scenes_no_model_saw() {
-    let Some(dir) = std::env::var_os("GRAVCAL_PANORAMAS_LDR_REGISTRY") else {
-        common::skip::<()>(
+/// `$GRAVCAL_PANORAMAS_LDR_REGISTRY`, or a skip (a failure under `GRAVCAL_REQUIRE_ASSETS=1`).
+fn registry_dir() -> Option<PathBuf> {
+    match std::env::var_os("GRAVCAL_PANORAMAS_LDR_REGISTRY") {
+        Some(d) => Some(PathBuf::from(d)),
+        None => common::skip(
             "the registry 360° photos",
             "GRAVCAL_PANORAMAS_LDR_REGISTRY is not set (run .ci/fetch-panoramas)",
-        );
+        ),
+    }
+}
+
+#[test]
+fn registry_photos_are_equirectangular_scenes_no_model_saw() {
+    let Some(dir) = registry_dir() else {
         return;
     };
-    let dir = PathBuf::from(dir);
     let splits: Vec<ViewSplit> = [default_model_dir(), mav_model_dir()]
         .iter()
         .map(|m| {
@@ -66,14 +72,9 @@ fn registry_photos_are_equirectangular_scenes_no_model_saw() {
 #[test]
 fn the_levelness_check_finds_the_tilted_photos() {
     use gravcal_host::panorama_level::{LevelSettings, auto_level, is_reliable, measure};
-    let Some(dir) = std::env::var_os("GRAVCAL_PANORAMAS_LDR_REGISTRY") else {
-        common::skip::<()>(
-            "the registry 360° photos",
-            "GRAVCAL_PANORAMAS_LDR_REGISTRY is not set (run .ci/fetch-panoramas)",
-        );
+    let Some(dir) = registry_dir() else {
         return;
     };
-    let dir = PathBuf::from(dir);
     let s = LevelSettings::default();
     for (file, lo, hi) in [
         ("pannellum_times_square.jpg", 12.5, 13.6),
