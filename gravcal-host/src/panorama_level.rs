@@ -314,17 +314,20 @@ pub fn leveled(pano: &Panorama, vertical: &Vector3<f64>) -> Panorama {
         // Antiparallel: any half turn about a horizontal axis.
         UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
     });
+    use rayon::prelude::*;
     let (w, h) = (pano.width, pano.height);
-    let mut rgb = Vec::with_capacity(w * h);
-    for y in 0..h {
-        let colat = (y as f64 + 0.5) / h as f64 * std::f64::consts::PI;
-        let (sc, cc) = colat.sin_cos();
-        for x in 0..w {
-            let lon = ((x as f64 + 0.5) / w as f64 - 0.5) * std::f64::consts::TAU;
-            let d = Vector3::new(sc * lon.cos(), sc * lon.sin(), cc);
-            rgb.push(pano.sample(&(r * d)));
-        }
-    }
+    let rgb: Vec<[f32; 3]> = (0..h)
+        .into_par_iter()
+        .flat_map_iter(|y| {
+            let colat = (y as f64 + 0.5) / h as f64 * std::f64::consts::PI;
+            let (sc, cc) = colat.sin_cos();
+            (0..w).map(move |x| {
+                let lon = ((x as f64 + 0.5) / w as f64 - 0.5) * std::f64::consts::TAU;
+                let d = Vector3::new(sc * lon.cos(), sc * lon.sin(), cc);
+                pano.sample(&(r * d))
+            })
+        })
+        .collect();
     Panorama {
         name: pano.name.clone(),
         width: w,
