@@ -82,7 +82,14 @@ pub fn vp_view_table(camera: &crate::backbone::camera::Camera) -> Option<RemapTa
 /// A frame's image undistorted by `table` (the VP view) in grey levels, with the view's ideal
 /// pinhole; `None` when the image cannot be read or the remap fails.
 pub fn vp_view_for_frame(image: &Path, table: &RemapTable) -> Option<(image::GrayImage, Pinhole)> {
-    let frame = load_rgb8(image).ok()?;
+    vp_view(&load_rgb8(image).ok()?, table)
+}
+
+/// [`vp_view_for_frame`] of a frame already in memory.
+pub fn vp_view(
+    frame: &crate::backbone::image_input::RgbFrame,
+    table: &RemapTable,
+) -> Option<(image::GrayImage, Pinhole)> {
     let planar = table
         .apply_to_vec(&frame.data, frame.width, frame.height)
         .ok()?;
@@ -125,6 +132,24 @@ pub fn vp_and_refinement_for_frame(
         .ok()
         .map(|r| [r.g_cam.x, r.g_cam.y, r.g_cam.z]);
     Some(FrameVp { vp, refined })
+}
+
+/// The refinement alone ([`crate::vp_refinement`]) of `guide` on a frame in memory: `None`
+/// where the remap fails, `Some(None)` where the lines give no answer.
+pub fn refine_frame(
+    frame: &crate::backbone::image_input::RgbFrame,
+    table: &RemapTable,
+    guide: &[f64; 3],
+    seed: u64,
+) -> Option<Option<[f64; 3]>> {
+    let (gray, pin) = vp_view(frame, table)?;
+    let segs = detect_segments(&gray, &VpSettings::default());
+    let g = gravcal_nostd::nalgebra::Vector3::from(*guide);
+    Some(
+        refine_with_guide(&segs, &pin, &g, &RefineSettings::default(), seed)
+            .ok()
+            .map(|r| [r.g_cam.x, r.g_cam.y, r.g_cam.z]),
+    )
 }
 
 /// Every method on every frame of `split`. `backbone`: for the latency figures, and for the

@@ -337,20 +337,22 @@ pub fn leveled(pano: &Panorama, vertical: &Vector3<f64>) -> Panorama {
     }
 }
 
-/// Measures `pano` and, where the measurement [`is_reliable`] and the tilt is at least
-/// [`MIN_CORRECTED_TILT_DEG`], levels it; otherwise returns it unchanged. Also returns the
-/// measurement and whether it was applied.
+/// The vertical to level by, where the measurement [`is_reliable`] and its tilt is at least
+/// [`MIN_CORRECTED_TILT_DEG`]; `None`: leave the panorama as it is.
+pub fn correction(l: &Levelness) -> Option<Vector3<f64>> {
+    (is_reliable(l) && l.tilt_deg >= MIN_CORRECTED_TILT_DEG).then(|| Vector3::from(l.vertical))
+}
+
+/// Measures `pano` and levels it where there is a [`correction`]; otherwise returns it
+/// unchanged. Also returns the measurement and whether it was applied.
 pub fn auto_level(
     pano: Panorama,
     s: &LevelSettings,
 ) -> (Panorama, Result<Levelness, LevelError>, bool) {
     let m = measure(&pano, s);
-    match &m {
-        Ok(l) if is_reliable(l) && l.tilt_deg >= MIN_CORRECTED_TILT_DEG => {
-            let p = leveled(&pano, &Vector3::from(l.vertical));
-            (p, m, true)
-        }
-        _ => (pano, m, false),
+    match m.as_ref().ok().and_then(correction) {
+        Some(v) => (leveled(&pano, &v), m, true),
+        None => (pano, m, false),
     }
 }
 

@@ -575,13 +575,9 @@ pub fn simulate_recordings(
             .par_iter()
             .map(|p| {
                 let pano = Panorama::load(p).ok()?;
-                let (_, m, applied) = crate::panorama_level::auto_level(
-                    pano,
-                    &crate::panorama_level::LevelSettings::default(),
-                );
-                m.ok()
-                    .filter(|_| applied)
-                    .map(|l| Vector3::from(l.vertical))
+                let settings = crate::panorama_level::LevelSettings::default();
+                let l = crate::panorama_level::measure(&pano, &settings).ok()?;
+                crate::panorama_level::correction(&l)
             })
             .collect()
     } else {

@@ -176,11 +176,9 @@ pub fn run(a: &PredictArgs) -> Result<(), String> {
             let table = gravcal_host::evaluate::vp_view_table(&cam).ok_or_else(|| {
                 format!("{}: the camera cannot be undistorted", job.image.display())
             })?;
-            let v = gravcal_host::evaluate::vp_and_refinement_for_frame(
-                &job.image, &table, &p.g_fused, 1,
-            )
-            .ok_or_else(|| format!("{}: cannot read the image", job.image.display()))?;
-            Some(v.refined)
+            let r = gravcal_host::evaluate::refine_frame(&frame, &table, &p.g_fused, 1)
+                .ok_or_else(|| format!("{}: the VP view cannot be made", job.image.display()))?;
+            Some(r)
         } else {
             None
         };
