@@ -12,10 +12,20 @@ use gravcal_nostd::nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 pub const CV_TO_OUTPUT: Rotation3<f64> =
     Rotation3::from_matrix_unchecked(Matrix3::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -1.0, 0.0));
 
+/// A direction in the CV camera frame in the output camera frame: `(x, y, z) → (x, z, −y)`
+/// ([`CV_TO_OUTPUT`]).
+pub fn cv_to_output(d_cv: &Vector3<f64>) -> Vector3<f64> {
+    Vector3::new(d_cv.x, d_cv.z, -d_cv.y)
+}
+
+/// The inverse of [`cv_to_output`]: `(x, y, z) → (x, −z, y)`.
+pub fn output_to_cv(g: &Vector3<f64>) -> Vector3<f64> {
+    Vector3::new(g.x, -g.z, g.y)
+}
+
 /// Gravity direction (unit) in the output camera frame for a camera → Z-up world rotation.
 pub fn gravity_label(r_world_cam: &UnitQuaternion<f64>) -> Vector3<f64> {
-    let g_cv = r_world_cam.inverse_transform_vector(&Vector3::new(0.0, 0.0, -1.0));
-    Vector3::new(g_cv.x, g_cv.z, -g_cv.y)
+    cv_to_output(&r_world_cam.inverse_transform_vector(&Vector3::new(0.0, 0.0, -1.0)))
 }
 
 /// Tilt in degrees of a gravity direction in the output camera frame (see `geometry::tilt_deg`).
@@ -37,5 +47,13 @@ mod tests {
         let g = gravity_label(&r);
         assert!((g - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-12, "{g}");
         assert!(tilt_deg(&g) < 1e-9);
+    }
+
+    #[test]
+    fn the_frame_maps_agree_with_the_rotation_and_invert_each_other() {
+        let d = Vector3::new(0.3, -0.5, 0.8);
+        assert!((cv_to_output(&d) - CV_TO_OUTPUT * d).norm() < 1e-15);
+        assert_eq!(output_to_cv(&cv_to_output(&d)), d);
+        assert_eq!(cv_to_output(&output_to_cv(&d)), d);
     }
 }

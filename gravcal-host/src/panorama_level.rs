@@ -22,7 +22,7 @@ use gravcal_nostd::sim::SimRng;
 use crate::backbone::camera::{Camera, Distortion};
 use crate::panorama::Panorama;
 use crate::render::{RayTable, RenderSettings, render};
-use crate::vp_estimator::{Pinhole, VpSettings, best_plane_intersection, detect_segments};
+use crate::vp_estimator::{Pinhole, VpSettings, best_plane_intersection, detect_segments, grey_of};
 
 /// Settings of the levelness check; the defaults are documented per field.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -186,11 +186,7 @@ fn world_segments(pano: &Panorama, s: &LevelSettings) -> Vec<WorldSegment> {
                 &render_settings,
                 &mut rng,
             );
-            let gray = image::GrayImage::from_fn(img.width(), img.height(), |x, y| {
-                let p = img.get_pixel(x, y).0;
-                image::Luma([((p[0] as u16 + p[1] as u16 + p[2] as u16) / 3) as u8])
-            });
-            for seg in detect_segments(&gray, &vp) {
+            for seg in detect_segments(&grey_of(&img), &vp) {
                 let a = pin.ray(seg.x1, seg.y1);
                 let b = pin.ray(seg.x2, seg.y2);
                 if let Some(nc) = a.cross(&b).try_normalize(1e-15) {
@@ -357,12 +353,12 @@ pub fn auto_level(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// A synthetic panorama of a level room: dark vertical stripes every 15° of longitude
     /// between ±60° of latitude on a light background, rotated by `tilt` about the X axis.
-    fn striped(tilt_deg: f64) -> Panorama {
+    pub(crate) fn striped(tilt_deg: f64) -> Panorama {
         let (w, h) = (1024usize, 512usize);
         let r = Rotation3::from_axis_angle(&Vector3::x_axis(), tilt_deg.to_radians());
         let mut rgb = Vec::with_capacity(w * h);

@@ -164,6 +164,15 @@ impl VpSettings {
     }
 }
 
+/// The grey levels [`detect_segments`] reads from a colour image: the mean of R, G and B,
+/// rounded down.
+pub fn grey_of(img: &image::RgbImage) -> image::GrayImage {
+    image::GrayImage::from_fn(img.width(), img.height(), |x, y| {
+        let [r, g, b] = img.get_pixel(x, y).0;
+        image::Luma([((u16::from(r) + u16::from(g) + u16::from(b)) / 3) as u8])
+    })
+}
+
 /// LSD segments of `img`, at least [`VpSettings::min_segment_px`] long, the longest
 /// [`VpSettings::max_segments`] of them, longest first.
 pub fn detect_segments(img: &image::GrayImage, settings: &VpSettings) -> Vec<LineSegment> {
@@ -390,7 +399,7 @@ pub fn estimate_from_segments(
         vertical.dir
     };
     Ok(VpEstimate {
-        g_cam: Vector3::new(d.x, d.z, -d.y),
+        g_cam: crate::labels::cv_to_output(&d),
         vp_dir_cv: d,
         inliers: vertical.inliers.len(),
         segments: prep.len(),

@@ -18,6 +18,7 @@
 use gravcal_nostd::nalgebra::Vector3;
 use gravcal_nostd::sim::SimRng;
 
+use crate::labels::{cv_to_output, output_to_cv};
 use crate::vp_estimator::{
     LineSegment, Pinhole, VpError, best_plane_intersection, prepare, refine, supports,
 };
@@ -98,11 +99,6 @@ pub struct Refinement {
     pub inliers: usize,
     /// Segments that could support a direction inside the cone.
     pub candidates: usize,
-}
-
-/// Output-frame gravity → CV-frame direction.
-fn output_to_cv(g: &Vector3<f64>) -> Vector3<f64> {
-    Vector3::new(g.x, -g.z, g.y)
 }
 
 /// The vertical vanishing direction of `segs` within the cone around `guide` (gravity, output
@@ -191,7 +187,7 @@ pub fn refine_with_guide(
     if !in_cone(&dir) {
         return Err(no_vp);
     }
-    let g_cam = Vector3::new(dir.x, dir.z, -dir.y);
+    let g_cam = cv_to_output(&dir);
     let moved_deg = dir.dot(&d0).clamp(-1.0, 1.0).acos().to_degrees();
     Ok(Refinement {
         g_cam,
@@ -267,10 +263,7 @@ mod tests {
     use crate::vp_estimator::VpError;
     use crate::vp_estimator::tests::{cam, segments_towards};
 
-    /// Output-frame gravity of a CV-frame vanishing direction.
-    fn g_of(d: &Vector3<f64>) -> Vector3<f64> {
-        Vector3::new(d.x, d.z, -d.y)
-    }
+    use crate::labels::cv_to_output as g_of;
 
     /// Camera rolled by `roll` and pitched by `pitch` (degrees): the CV-frame direction of
     /// gravity (down the image when level).
@@ -329,7 +322,7 @@ mod tests {
         let guide_cv = down(4.0, 5.0);
         let r =
             refine_with_guide(&segs, &c, &g_of(&guide_cv), &RefineSettings::default(), 1).unwrap();
-        let d = Vector3::new(r.g_cam.x, -r.g_cam.z, r.g_cam.y);
+        let d = output_to_cv(&r.g_cam);
         let roll = d.x.atan2(d.y).to_degrees();
         let pitch = d.z.asin().to_degrees();
         assert!((roll - 10.0).abs() < 0.5, "roll {roll}");

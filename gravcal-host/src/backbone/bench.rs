@@ -144,7 +144,7 @@ pub fn bench_backbone(
 /// 12°, guided 5° off the truth: LSD segments, then RANSAC and the MAP fit, `iters` runs after
 /// one warm-up. Also returns the view's segment count and whether it answered.
 pub fn bench_vp_refinement(iters: usize) -> (Stats, usize, bool) {
-    use crate::vp_estimator::{Pinhole, VpSettings, detect_segments};
+    use crate::vp_estimator::{Pinhole, VpSettings, detect_segments, grey_of};
     use crate::vp_refinement::{RefineSettings, refine_with_guide};
     use gravcal_nostd::nalgebra::{UnitQuaternion, Vector3};
     let pano = crate::procedural_scene::Room::generate(1, 0).render(1024, "bench-room".into());
@@ -172,17 +172,12 @@ pub fn bench_vp_refinement(iters: usize) -> (Stats, usize, bool) {
             let q = level * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 8f64.to_radians());
             let img =
                 crate::render::render(&pano, &table, &q, &Vector3::zeros(), &settings, &mut rng);
-            let gray = image::GrayImage::from_fn(img.width(), img.height(), |x, y| {
-                let p = img.get_pixel(x, y).0;
-                image::Luma([((u16::from(p[0]) + u16::from(p[1]) + u16::from(p[2])) / 3) as u8])
-            });
-            (q, gray)
+            (q, grey_of(&img))
         })
         .max_by_key(|(_, g)| detect_segments(g, &vp).len())
         .expect("eight views");
-    // Gravity in the output frame (X right, Y forward, Z up) from the CV-frame world down.
-    let down_cv = q.inverse() * Vector3::new(0.0, 0.0, -1.0);
-    let truth = Vector3::new(down_cv.x, down_cv.z, -down_cv.y);
+    // Gravity in the output frame (X right, Y forward, Z up).
+    let truth = crate::labels::gravity_label(&q);
     let guide = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 5f64.to_radians()) * truth;
     let rs = RefineSettings::default();
     let run = || {
