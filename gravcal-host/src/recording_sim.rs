@@ -543,6 +543,27 @@ pub struct SessionOutcome {
     pub result: Result<Option<SimulatedRecording>, String>,
 }
 
+/// What `--level` did with one panorama ([`RecordingSpec::level`]).
+#[derive(Debug, Clone)]
+pub struct PanoramaLevelling {
+    /// The panorama file.
+    pub panorama: PathBuf,
+    /// Its measurement ([`crate::panorama_level::measure`]), or why there is none (it could
+    /// not be loaded, or has too few lines): then it is rendered as it is.
+    pub measured: Result<crate::panorama_level::Levelness, String>,
+    /// Whether it was levelled ([`crate::panorama_level::correction`]).
+    pub levelled: bool,
+}
+
+/// What [`simulate_recordings`] did.
+#[derive(Debug)]
+pub struct Simulation {
+    /// One outcome per session, in session order.
+    pub sessions: Vec<SessionOutcome>,
+    /// With [`RecordingSpec::level`], one entry per panorama, in the order given; else empty.
+    pub levelling: Vec<PanoramaLevelling>,
+}
+
 /// `sessions` recordings under `out`, named `<scene>-s<session seed>`: session `i` uses
 /// panorama `order[i mod n]` of a seeded shuffle of `panoramas` (so every scene is used before
 /// any repeats), in parallel (rayon). Finished recordings are skipped, so an interrupted run
@@ -554,7 +575,7 @@ pub fn simulate_recordings(
     seed: u64,
     spec: &RecordingSpec,
     progress: &(dyn Fn(&SessionOutcome) + Sync),
-) -> Result<Vec<SessionOutcome>, RecordingSimError> {
+) -> Result<Simulation, RecordingSimError> {
     use rayon::prelude::*;
     spec.check()?;
     if panoramas.is_empty() {
@@ -570,16 +591,33 @@ pub fn simulate_recordings(
         source,
     })?;
     // With `level`, each panorama's vertical is measured once, before any session.
-    let verticals: Vec<Option<Vector3<f64>>> = if spec.level {
+    let levelling: Vec<(PanoramaLevelling, Option<Vector3<f64>>)> = if spec.level {
         panoramas
             .par_iter()
             .map(|p| {
-                let pano = Panorama::load(p).ok()?;
                 let settings = crate::panorama_level::LevelSettings::default();
-                let l = crate::panorama_level::measure(&pano, &settings).ok()?;
-                crate::panorama_level::correction(&l)
+                let measured = Panorama::load(p)
+                    .map_err(|e| e.to_string())
+                    .and_then(|pano| {
+                        crate::panorama_level::measure(&pano, &settings).map_err(|e| e.to_string())
+                    });
+                let vertical = measured
+                    .as_ref()
+                    .ok()
+                    .and_then(crate::panorama_level::correction);
+                let l = PanoramaLevelling {
+                    panorama: p.clone(),
+                    measured,
+                    levelled: vertical.is_some(),
+                };
+                (l, vertical)
             })
             .collect()
+    } else {
+        Vec::new()
+    };
+    let verticals: Vec<Option<Vector3<f64>>> = if spec.level {
+        levelling.iter().map(|(_, v)| *v).collect()
     } else {
         vec![None; panoramas.len()]
     };
@@ -614,7 +652,10 @@ pub fn simulate_recordings(
             o
         })
         .collect();
-    Ok(outcomes)
+    Ok(Simulation {
+        sessions: outcomes,
+        levelling: levelling.into_iter().map(|(l, _)| l).collect(),
+    })
 }
 
 /// The scene (panorama) a simulated recording folder was made from: the folder name up to the
@@ -638,6 +679,64 @@ pub fn session_scene(session: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn level_reports_what_it_did_with_each_panorama() {
+        let tmp = tempfile::tempdir().unwrap();
+        let save = |p: &Panorama, name: &str| {
+            let img = image::RgbImage::from_fn(p.width as u32, p.height as u32, |x, y| {
+                let c = p.rgb[y as usize * p.width + x as usize];
+                image::Rgb(c.map(|v| (crate::panorama::linear_to_srgb(v) * 255.0).round() as u8))
+            });
+            let path = tmp.path().join(name);
+            img.save(&path).unwrap();
+            path
+        };
+        let tilted = save(&crate::panorama_level::tests::striped(8.0), "tilted.png");
+        let level = save(&crate::panorama_level::tests::striped(0.0), "level.png");
+        let flat = save(
+            &Panorama {
+                name: "flat".into(),
+                width: 256,
+                height: 128,
+                rgb: vec![[0.3; 3]; 256 * 128],
+                hdr: false,
+            },
+            "flat.png",
+        );
+        let spec = RecordingSpec {
+            width: 64,
+            height: 48,
+            frames: 2,
+            duration_s: Some(4.0),
+            supersample: 1,
+            level: true,
+            ..RecordingSpec::default()
+        };
+        let files = [tilted.clone(), level.clone(), flat.clone()];
+        let sim =
+            simulate_recordings(&files, &tmp.path().join("recs"), 3, 1, &spec, &|_| {}).unwrap();
+        assert_eq!(sim.sessions.len(), 3);
+        assert!(sim.sessions.iter().all(|o| matches!(o.result, Ok(Some(_)))));
+        let by_file: Vec<_> = sim.levelling.iter().map(|l| &l.panorama).collect();
+        assert_eq!(by_file, files.iter().collect::<Vec<_>>());
+        let [t, l, f] = &sim.levelling[..] else {
+            panic!("{:?}", sim.levelling)
+        };
+        let m = t.measured.as_ref().unwrap();
+        assert!(t.levelled && (m.tilt_deg - 8.0).abs() < 0.5, "{t:?}");
+        let m = l.measured.as_ref().unwrap();
+        assert!(!l.levelled && m.tilt_deg < 0.5, "{l:?}");
+        assert!(!f.levelled && f.measured.is_err(), "{f:?}");
+        // Without `level` nothing is measured.
+        let plain = RecordingSpec {
+            level: false,
+            ..spec
+        };
+        let sim =
+            simulate_recordings(&files, &tmp.path().join("plain"), 1, 1, &plain, &|_| {}).unwrap();
+        assert!(sim.levelling.is_empty());
+    }
 
     #[test]
     fn presets_parse_and_settings_are_checked() {

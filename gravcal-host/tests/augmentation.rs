@@ -82,8 +82,9 @@ fn mirrored_sessions_belong_to_their_scene() {
         mirror: true,
         ..spec(false)
     };
-    let o =
-        gravcal_host::recording_sim::simulate_recordings(&[file], &out, 1, 3, &s, &|_| {}).unwrap();
+    let o = gravcal_host::recording_sim::simulate_recordings(&[file], &out, 1, 3, &s, &|_| {})
+        .unwrap()
+        .sessions;
     let name = &o[0].name;
     assert!(name.starts_with("room_1k~mirror-s"), "{name}");
     assert!(out.join(name).join("imu.csv").is_file());

@@ -77,7 +77,8 @@ fn simulate_build_summarize_resume() {
             &spec,
             &|_| {},
         )
-        .unwrap();
+        .unwrap()
+        .sessions;
         assert!(
             out.iter().all(|o| matches!(o.result, Ok(Some(_)))),
             "{out:?}"

@@ -63,7 +63,9 @@ fn killed_dataset_build_resumes_to_the_uninterrupted_result() {
         supersample: 1,
         ..RecordingSpec::default()
     };
-    let outcomes = simulate_recordings(&[pano], &recs, 6, 21, &spec, &|_| {}).unwrap();
+    let outcomes = simulate_recordings(&[pano], &recs, 6, 21, &spec, &|_| {})
+        .unwrap()
+        .sessions;
     assert_eq!(outcomes.len(), 6);
 
     let reference = tmp.path().join("reference");

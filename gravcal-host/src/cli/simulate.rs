@@ -220,12 +220,14 @@ pub fn run_simulate(args: &SimulateArgs) -> Result<(), String> {
             .map_err(|e| e.to_string())?,
     );
     let start = std::time::Instant::now();
-    let outcomes = simulate_recordings(&panos, &args.out, args.sessions, args.seed, &spec, &|o| {
+    let sim = simulate_recordings(&panos, &args.out, args.sessions, args.seed, &spec, &|o| {
         bar.set_message(o.name.clone());
         bar.inc(1);
     })
     .map_err(|e| e.to_string())?;
     bar.finish_and_clear();
+    print_levelling(&sim.levelling);
+    let outcomes = sim.sessions;
     let secs = start.elapsed().as_secs_f64();
     let (mut written, mut skipped, mut failed) = (0, 0, 0);
     for o in &outcomes {
@@ -248,4 +250,26 @@ pub fn run_simulate(args: &SimulateArgs) -> Result<(), String> {
         return Err(format!("{failed} of {} recordings failed", outcomes.len()));
     }
     Ok(())
+}
+
+/// One line per panorama of what `--level` did with it.
+fn print_levelling(levelling: &[gravcal_host::recording_sim::PanoramaLevelling]) {
+    use gravcal_host::panorama_level::{MIN_CORRECTED_TILT_DEG, is_reliable};
+    for l in levelling {
+        let name = l.panorama.display();
+        match &l.measured {
+            Ok(m) if l.levelled => eprintln!("simulate: {name} levelled (tilt {:.2}°)", m.tilt_deg),
+            Ok(m) if !is_reliable(m) => eprintln!(
+                "simulate: {name} left as it is: tilt {:.2}° not repeatable (split-half {})",
+                m.tilt_deg,
+                m.split_half_deg
+                    .map_or_else(|| "none".into(), |d| format!("{d:.2}°"))
+            ),
+            Ok(m) => eprintln!(
+                "simulate: {name} level already (tilt {:.2}° < {MIN_CORRECTED_TILT_DEG}°)",
+                m.tilt_deg
+            ),
+            Err(e) => eprintln!("simulate: {name} left as it is: not measured: {e}"),
+        }
+    }
 }
