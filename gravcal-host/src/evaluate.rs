@@ -135,21 +135,23 @@ pub fn vp_and_refinement_for_frame(
 }
 
 /// The refinement alone ([`crate::vp_refinement`]) of `guide` on a frame in memory: `None`
-/// where the remap fails, `Some(None)` where the lines give no answer.
+/// where the remap fails, `Some(Err)` with the reason where the lines give no answer.
 pub fn refine_frame(
     frame: &crate::backbone::image_input::RgbFrame,
     table: &RemapTable,
     guide: &[f64; 3],
     seed: u64,
-) -> Option<Option<[f64; 3]>> {
+) -> Option<Result<crate::vp_refinement::Refinement, crate::vp_estimator::VpError>> {
     let (gray, pin) = vp_view(frame, table)?;
     let segs = detect_segments(&gray, &VpSettings::default());
     let g = gravcal_nostd::nalgebra::Vector3::from(*guide);
-    Some(
-        refine_with_guide(&segs, &pin, &g, &RefineSettings::default(), seed)
-            .ok()
-            .map(|r| [r.g_cam.x, r.g_cam.y, r.g_cam.z]),
-    )
+    Some(refine_with_guide(
+        &segs,
+        &pin,
+        &g,
+        &RefineSettings::default(),
+        seed,
+    ))
 }
 
 /// Every method on every frame of `split`. `backbone`: for the latency figures, and for the

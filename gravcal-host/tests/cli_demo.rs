@@ -104,12 +104,37 @@ fn demo_runs_end_to_end_and_predict_answers() {
     assert!(image::open(&overlay).is_ok());
     // --vp-refine: a refined unit vector, or null where the image has too few lines near the
     // model's answer; the output error is that of the refined answer where there is one.
+    // `vp_refinement` says how far to trust it, or why there is none.
     let refined = &json["g_vp_refined"];
+    let vp = &json["vp_refinement"];
     if let Some(v) = refined.as_array() {
         let v: Vec<f64> = v.iter().map(|x| x.as_f64().unwrap()).collect();
         assert!((v.iter().map(|x| x * x).sum::<f64>().sqrt() - 1.0).abs() < 1e-9);
+        let sigma = vp["sigma_deg"].as_f64().unwrap();
+        assert!(sigma > 0.0 && sigma < 5.0, "{json}");
+        assert!(vp["inliers"].as_u64().unwrap() >= 5, "{json}");
+        assert!(
+            vp["candidates"].as_u64() >= vp["inliers"].as_u64(),
+            "{json}"
+        );
+        let moved = vp["moved_deg"].as_f64().unwrap();
+        let g: Vec<f64> = json["g_fused"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        let dot: f64 = g.iter().zip(&v).map(|(a, b)| a * b).sum();
+        assert!(
+            (dot.clamp(-1.0, 1.0).acos().to_degrees() - moved).abs() < 1e-2,
+            "{json}"
+        );
     } else {
         assert!(refined.is_null(), "{json}");
+        assert!(
+            vp["no_answer"].as_str().unwrap().contains("segments"),
+            "{json}"
+        );
     }
     assert!(json["output_error_deg"].as_f64().is_some());
 

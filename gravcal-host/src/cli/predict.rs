@@ -64,10 +64,33 @@ struct Output<'a> {
     /// vertical near the model's answer.
     #[serde(skip_serializing_if = "Option::is_none")]
     g_vp_refined: Option<Option<[f64; 3]>>,
+    /// With `--vp-refine`: how much to trust the refined direction, or why there is none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    vp_refinement: Option<VpOutput>,
     #[serde(skip_serializing_if = "Option::is_none")]
     prior_error_deg: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     output_error_deg: Option<f64>,
+}
+
+/// The refinement's own measures (`gravcal_host::vp_refinement::Refinement`), or its reason
+/// for giving no answer.
+#[derive(Serialize)]
+#[serde(untagged)]
+enum VpOutput {
+    Answer {
+        /// The posterior's largest standard deviation, degrees.
+        sigma_deg: f64,
+        /// Angle between the refined direction and the model's answer, degrees.
+        moved_deg: f64,
+        /// Segments supporting the vertical vanishing point.
+        inliers: usize,
+        /// Segments that could support a direction near the model's answer.
+        candidates: usize,
+    },
+    NoAnswer {
+        no_answer: String,
+    },
 }
 
 struct Job {
@@ -182,7 +205,21 @@ pub fn run(a: &PredictArgs) -> Result<(), String> {
         } else {
             None
         };
-        let output = refined.flatten().unwrap_or(p.g_fused);
+        let g_vp_refined = refined
+            .as_ref()
+            .map(|r| r.as_ref().ok().map(|r| [r.g_cam.x, r.g_cam.y, r.g_cam.z]));
+        let vp_refinement = refined.map(|r| match r {
+            Ok(r) => VpOutput::Answer {
+                sigma_deg: r.sigma_deg,
+                moved_deg: r.moved_deg,
+                inliers: r.inliers,
+                candidates: r.candidates,
+            },
+            Err(e) => VpOutput::NoAnswer {
+                no_answer: e.to_string(),
+            },
+        });
+        let output = g_vp_refined.flatten().unwrap_or(p.g_fused);
         if let Some(o) = &job.overlay {
             let rgb =
                 image::RgbImage::from_raw(frame.width as u32, frame.height as u32, frame.data)
@@ -193,7 +230,8 @@ pub fn run(a: &PredictArgs) -> Result<(), String> {
         let out = Output {
             image: job.image.display().to_string(),
             prediction: &p,
-            g_vp_refined: refined,
+            g_vp_refined,
+            vp_refinement,
             prior_error_deg: job.gt.map(|g| angle_deg(&g, &p.g_prior)),
             output_error_deg: job.gt.map(|g| angle_deg(&g, &output)),
         };
