@@ -339,6 +339,26 @@ pub fn correction(l: &Levelness) -> Option<Vector3<f64>> {
     (is_reliable(l) && l.tilt_deg >= MIN_CORRECTED_TILT_DEG).then(|| Vector3::from(l.vertical))
 }
 
+/// What levelling does with a panorama whose measurement is `m` (or why there is none), in
+/// words: `levelled (tilt 5.83°)`, `level already (tilt 0.12° < 0.5°)`, `left as it is: tilt
+/// 6.57° not repeatable (split-half 9.37°)` or `left as it is: not measured: <why>`.
+pub fn verdict(m: &Result<Levelness, String>) -> String {
+    match m {
+        Ok(l) if correction(l).is_some() => format!("levelled (tilt {:.2}°)", l.tilt_deg),
+        Ok(l) if !is_reliable(l) => format!(
+            "left as it is: tilt {:.2}° not repeatable (split-half {})",
+            l.tilt_deg,
+            l.split_half_deg
+                .map_or_else(|| "none".into(), |d| format!("{d:.2}°"))
+        ),
+        Ok(l) => format!(
+            "level already (tilt {:.2}° < {MIN_CORRECTED_TILT_DEG}°)",
+            l.tilt_deg
+        ),
+        Err(e) => format!("left as it is: not measured: {e}"),
+    }
+}
+
 /// Measures `pano` and levels it where there is a [`correction`]; otherwise returns it
 /// unchanged. Also returns the measurement and whether it was applied.
 pub fn auto_level(
@@ -397,6 +417,35 @@ pub(crate) mod tests {
             inlier_deg: 1.0,
             ..LevelSettings::default()
         }
+    }
+
+    #[test]
+    fn the_verdict_says_what_levelling_does() {
+        let m = |tilt_deg: f64, split_half_deg: Option<f64>| Levelness {
+            vertical: [0.0, 0.0, 1.0],
+            tilt_deg,
+            azimuth_deg: 0.0,
+            inliers: 50,
+            candidates: 80,
+            split_half_deg,
+        };
+        assert_eq!(verdict(&Ok(m(5.83, Some(0.4)))), "levelled (tilt 5.83°)");
+        assert_eq!(
+            verdict(&Ok(m(0.12, Some(0.1)))),
+            "level already (tilt 0.12° < 0.5°)"
+        );
+        assert_eq!(
+            verdict(&Ok(m(6.57, Some(9.37)))),
+            "left as it is: tilt 6.57° not repeatable (split-half 9.37°)"
+        );
+        assert_eq!(
+            verdict(&Ok(m(3.0, None))),
+            "left as it is: tilt 3.00° not repeatable (split-half none)"
+        );
+        assert_eq!(
+            verdict(&Err("too few lines".into())),
+            "left as it is: not measured: too few lines"
+        );
     }
 
     #[test]

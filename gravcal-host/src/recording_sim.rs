@@ -549,10 +549,20 @@ pub struct PanoramaLevelling {
     /// The panorama file.
     pub panorama: PathBuf,
     /// Its measurement ([`crate::panorama_level::measure`]), or why there is none (it could
-    /// not be loaded, or has too few lines): then it is rendered as it is.
+    /// not be loaded, or has too few lines): then it is rendered as it is
+    /// ([`crate::panorama_level::verdict`] says it in words).
     pub measured: Result<crate::panorama_level::Levelness, String>,
-    /// Whether it was levelled ([`crate::panorama_level::correction`]).
-    pub levelled: bool,
+}
+
+impl PanoramaLevelling {
+    /// The vertical it was levelled to ([`crate::panorama_level::correction`]); `None`: it
+    /// was rendered as it is.
+    pub fn correction(&self) -> Option<Vector3<f64>> {
+        self.measured
+            .as_ref()
+            .ok()
+            .and_then(crate::panorama_level::correction)
+    }
 }
 
 /// What [`simulate_recordings`] did.
@@ -591,7 +601,7 @@ pub fn simulate_recordings(
         source,
     })?;
     // With `level`, each panorama's vertical is measured once, before any session.
-    let levelling: Vec<(PanoramaLevelling, Option<Vector3<f64>>)> = if spec.level {
+    let levelling: Vec<PanoramaLevelling> = if spec.level {
         panoramas
             .par_iter()
             .map(|p| {
@@ -601,26 +611,18 @@ pub fn simulate_recordings(
                     .and_then(|pano| {
                         crate::panorama_level::measure(&pano, &settings).map_err(|e| e.to_string())
                     });
-                let vertical = measured
-                    .as_ref()
-                    .ok()
-                    .and_then(crate::panorama_level::correction);
-                let l = PanoramaLevelling {
+                PanoramaLevelling {
                     panorama: p.clone(),
                     measured,
-                    levelled: vertical.is_some(),
-                };
-                (l, vertical)
+                }
             })
             .collect()
     } else {
         Vec::new()
     };
-    let verticals: Vec<Option<Vector3<f64>>> = if spec.level {
-        levelling.iter().map(|(_, v)| *v).collect()
-    } else {
-        vec![None; panoramas.len()]
-    };
+    let verticals: Vec<Option<Vector3<f64>>> = (0..panoramas.len())
+        .map(|i| levelling.get(i).and_then(PanoramaLevelling::correction))
+        .collect();
     let outcomes = (0..sessions)
         .into_par_iter()
         .map(|i| {
@@ -654,7 +656,7 @@ pub fn simulate_recordings(
         .collect();
     Ok(Simulation {
         sessions: outcomes,
-        levelling: levelling.into_iter().map(|(l, _)| l).collect(),
+        levelling,
     })
 }
 
@@ -724,10 +726,17 @@ mod tests {
             panic!("{:?}", sim.levelling)
         };
         let m = t.measured.as_ref().unwrap();
-        assert!(t.levelled && (m.tilt_deg - 8.0).abs() < 0.5, "{t:?}");
+        assert!(
+            t.correction().is_some() && (m.tilt_deg - 8.0).abs() < 0.5,
+            "{t:?}"
+        );
         let m = l.measured.as_ref().unwrap();
-        assert!(!l.levelled && m.tilt_deg < 0.5, "{l:?}");
-        assert!(!f.levelled && f.measured.is_err(), "{f:?}");
+        assert!(l.correction().is_none() && m.tilt_deg < 0.5, "{l:?}");
+        assert!(f.correction().is_none() && f.measured.is_err(), "{f:?}");
+        for (x, words) in [(t, "levelled"), (l, "level already"), (f, "left as it is")] {
+            let v = crate::panorama_level::verdict(&x.measured);
+            assert!(v.starts_with(words), "{v}");
+        }
         // Without `level` nothing is measured.
         let plain = RecordingSpec {
             level: false,

@@ -101,17 +101,16 @@ pub fn run(a: &EvalViewsArgs) -> Result<(), String> {
     for (i, f) in files.iter().enumerate() {
         let mut pano = Panorama::load(f).map_err(|e| format!("{}: {e}", f.display()))?;
         if a.level {
-            let (p, m, applied) = gravcal_host::panorama_level::auto_level(
+            let (p, m, _) = gravcal_host::panorama_level::auto_level(
                 pano,
                 &gravcal_host::panorama_level::LevelSettings::default(),
             );
             pano = p;
-            if let (Ok(l), true) = (m, applied) {
-                eprintln!(
-                    "eval-views: {} levelled (tilt {:.2}°)",
-                    pano.name, l.tilt_deg
-                );
-            }
+            eprintln!(
+                "eval-views: {} {}",
+                pano.name,
+                gravcal_host::panorama_level::verdict(&m.map_err(|e| e.to_string()))
+            );
         }
         eprintln!("eval-views: {} ({}/{})", pano.name, i + 1, files.len());
         all.extend(evaluate_panorama(&predictor, &pano, &opts).map_err(|e| e.to_string())?);

@@ -254,22 +254,11 @@ pub fn run_simulate(args: &SimulateArgs) -> Result<(), String> {
 
 /// One line per panorama of what `--level` did with it.
 fn print_levelling(levelling: &[gravcal_host::recording_sim::PanoramaLevelling]) {
-    use gravcal_host::panorama_level::{MIN_CORRECTED_TILT_DEG, is_reliable};
     for l in levelling {
-        let name = l.panorama.display();
-        match &l.measured {
-            Ok(m) if l.levelled => eprintln!("simulate: {name} levelled (tilt {:.2}°)", m.tilt_deg),
-            Ok(m) if !is_reliable(m) => eprintln!(
-                "simulate: {name} left as it is: tilt {:.2}° not repeatable (split-half {})",
-                m.tilt_deg,
-                m.split_half_deg
-                    .map_or_else(|| "none".into(), |d| format!("{d:.2}°"))
-            ),
-            Ok(m) => eprintln!(
-                "simulate: {name} level already (tilt {:.2}° < {MIN_CORRECTED_TILT_DEG}°)",
-                m.tilt_deg
-            ),
-            Err(e) => eprintln!("simulate: {name} left as it is: not measured: {e}"),
-        }
+        eprintln!(
+            "simulate: {} {}",
+            l.panorama.display(),
+            gravcal_host::panorama_level::verdict(&l.measured)
+        );
     }
 }
