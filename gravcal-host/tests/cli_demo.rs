@@ -118,12 +118,7 @@ fn demo_runs_end_to_end_and_predict_answers() {
             "{json}"
         );
         let moved = vp["moved_deg"].as_f64().unwrap();
-        let g: Vec<f64> = json["g_fused"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|x| x.as_f64().unwrap())
-            .collect();
+        // `g` is the fused answer, the refinement's guide.
         let dot: f64 = g.iter().zip(&v).map(|(a, b)| a * b).sum();
         assert!(
             (dot.clamp(-1.0, 1.0).acos().to_degrees() - moved).abs() < 1e-2,
