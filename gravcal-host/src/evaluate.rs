@@ -127,11 +127,22 @@ pub fn vp_and_refinement_for_frame(
     let vp = estimate_from_segments(&segs, &pin, &settings, seed)
         .ok()
         .map(|e| [e.g_cam.x, e.g_cam.y, e.g_cam.z]);
-    let g = gravcal_nostd::nalgebra::Vector3::from(*guide);
-    let refined = refine_with_guide(&segs, &pin, &g, &RefineSettings::default(), seed)
+    let refined = refine_segments(&segs, &pin, guide, seed)
         .ok()
         .map(|r| [r.g_cam.x, r.g_cam.y, r.g_cam.z]);
     Some(FrameVp { vp, refined })
+}
+
+/// The refinement of `guide` (output frame) by the vertical vanishing point among `segs`, with
+/// the settings chosen on validation ([`RefineSettings::default`]).
+fn refine_segments(
+    segs: &[crate::vp_estimator::LineSegment],
+    pin: &Pinhole,
+    guide: &[f64; 3],
+    seed: u64,
+) -> Result<crate::vp_refinement::Refinement, crate::vp_estimator::VpError> {
+    let g = gravcal_nostd::nalgebra::Vector3::from(*guide);
+    refine_with_guide(segs, pin, &g, &RefineSettings::default(), seed)
 }
 
 /// The refinement alone ([`crate::vp_refinement`]) of `guide` on a frame in memory: `None`
@@ -144,14 +155,7 @@ pub fn refine_frame(
 ) -> Option<Result<crate::vp_refinement::Refinement, crate::vp_estimator::VpError>> {
     let (gray, pin) = vp_view(frame, table)?;
     let segs = detect_segments(&gray, &VpSettings::default());
-    let g = gravcal_nostd::nalgebra::Vector3::from(*guide);
-    Some(refine_with_guide(
-        &segs,
-        &pin,
-        &g,
-        &RefineSettings::default(),
-        seed,
-    ))
+    Some(refine_segments(&segs, &pin, guide, seed))
 }
 
 /// Every method on every frame of `split`. `backbone`: for the latency figures, and for the
