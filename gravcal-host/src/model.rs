@@ -8,7 +8,8 @@
 //! trainer's export writes: [`HeadsWeights::to_f32_blob`]); folders written before
 //! `weights.safetensors` was the only f32 copy may instead carry `heads_f32.gchd`, read as
 //! it is. The shipped default is `models/default` in the repository; `models/mav` is the same
-//! model with its gate fitted for MAV forward cameras.
+//! model with its gate fitted for MAV forward cameras; `models/all-scenes` is a second design
+//! (a spatial neck, every real scene trained on) for those who need its image estimate.
 use std::path::{Path, PathBuf};
 
 use crate::heads_blob::HeadsWeights;
@@ -39,6 +40,12 @@ pub fn default_model_dir() -> PathBuf {
 /// recalibrated on MAV recordings), found next to the workspace at build time.
 pub fn mav_model_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/mav")
+}
+
+/// The repository's model trained on every real scene (`models/all-scenes`: spatial neck, gate
+/// fitted out of fold; not the default, see its card), found next to the workspace at build time.
+pub fn all_scenes_model_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/all-scenes")
 }
 
 /// Why a model could not be loaded or run.

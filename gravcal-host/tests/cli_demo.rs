@@ -215,6 +215,60 @@ fn demo_runs_end_to_end_and_predict_answers() {
         closer * 2 >= answers.len(),
         "only {closer}/12 frames closer"
     );
+    // The same frames through models/all-scenes (its spatial neck is part of its backbone
+    // graph): its image estimate, which the corrupted prior does not touch, is far better than
+    // chance on this scene (measured 13.5° mean; it chose its epoch on this scene's sessions but
+    // never trained on it).
+    let all_scenes = gravcal()
+        .arg("predict")
+        .arg("--model")
+        .arg(gravcal_host::model::all_scenes_model_dir())
+        .arg("--image")
+        .arg(&rgb)
+        .arg("--priors")
+        .arg(&csv_path)
+        .args(["--camera", &camera])
+        .output()
+        .unwrap();
+    assert!(
+        all_scenes.status.success(),
+        "{}",
+        String::from_utf8_lossy(&all_scenes.stderr)
+    );
+    let truth: std::collections::HashMap<String, [f64; 3]> = csv::Reader::from_path(&csv_path)
+        .unwrap()
+        .records()
+        .map(|r| {
+            let r = r.unwrap();
+            let v = |i: usize| r[i].parse::<f64>().unwrap();
+            (r[0].to_string(), [v(4), v(5), v(6)])
+        })
+        .collect();
+    let img_errors: Vec<f64> = String::from_utf8_lossy(&all_scenes.stdout)
+        .lines()
+        .map(|l| {
+            let a: serde_json::Value = serde_json::from_str(l).unwrap();
+            let name = std::path::Path::new(a["image"].as_str().unwrap())
+                .file_name()
+                .unwrap()
+                .to_string_lossy()
+                .to_string();
+            let g: Vec<f64> = a["g_img"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .collect();
+            gravcal_host::predict::angle_deg(&[g[0], g[1], g[2]], &truth[&name])
+        })
+        .collect();
+    assert_eq!(img_errors.len(), 12);
+    let mean = img_errors.iter().sum::<f64>() / 12.0;
+    eprintln!("models/all-scenes on the same frames: image-only mean error {mean:.2}°");
+    assert!(
+        mean < 40.0,
+        "models/all-scenes image-only mean error {mean:.2}°"
+    );
     // Test-time augmentation over the square's symmetries is equivariant: the horizontally
     // flipped frame with the mirrored prior gives the mirrored answer (a plain photo: centred
     // principal point).

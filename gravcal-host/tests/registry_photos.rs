@@ -5,7 +5,7 @@
 //! `gravcal_host::panorama_level` says by how much.
 mod common;
 
-use gravcal_host::model::{default_model_dir, mav_model_dir};
+use gravcal_host::model::{all_scenes_model_dir, default_model_dir, mav_model_dir};
 use gravcal_host::panorama::Panorama;
 use gravcal_host::view_eval::ViewSplit;
 use std::path::PathBuf;
@@ -36,7 +36,7 @@ fn registry_photos_are_equirectangular_scenes_no_model_saw() {
     let Some(dir) = registry_dir() else {
         return;
     };
-    let splits: Vec<ViewSplit> = [default_model_dir(), mav_model_dir()]
+    let splits: Vec<ViewSplit> = [default_model_dir(), mav_model_dir(), all_scenes_model_dir()]
         .iter()
         .map(|m| {
             let text = std::fs::read_to_string(m.join("manifest.json")).unwrap();

@@ -1,5 +1,6 @@
-//! The shipped per-platform models: `models/mav` is `models/default` with its recalibrated
-//! gate folded in, and nothing else changed.
+//! The shipped models: `models/mav` is `models/default` with its recalibrated gate folded in,
+//! and nothing else changed; `models/all-scenes` trained on every scene of the default's splits,
+//! was chosen on scenes the default never saw, and fitted its gate out of fold.
 use std::path::{Path, PathBuf};
 
 use gravcal_host::heads_blob::{SplitMix64, synthetic_features};
@@ -87,4 +88,65 @@ fn the_mav_model_trusts_the_image_less_than_the_default_in_both_precisions() {
         }
     }
     assert!(checked > 32, "{checked} unsaturated gates");
+}
+
+/// Scene names of a manifest's `data.<key>`, a mirrored entry under its scene's name.
+fn scenes(manifest: &serde_json::Value, key: &str) -> Vec<String> {
+    manifest["data"][key]
+        .as_array()
+        .unwrap_or_else(|| panic!("data.{key}"))
+        .iter()
+        .map(|s| {
+            s.as_str()
+                .unwrap()
+                .trim_end_matches(" (mirrored)")
+                .to_string()
+        })
+        .collect()
+}
+
+#[test]
+fn the_all_scenes_model_trained_on_the_defaults_splits_and_fitted_its_gate_out_of_fold() {
+    let default = load_model_dir(&models().join("default")).unwrap();
+    let all = load_model_dir(&models().join("all-scenes")).unwrap();
+    let trained = scenes(&all.manifest, "train_scenes");
+    assert_eq!(trained.len(), 63);
+    for key in ["train_scenes", "val_scenes", "test_scenes"] {
+        for s in scenes(&default.manifest, key) {
+            assert!(trained.contains(&s), "{s} of the default's {key}");
+        }
+    }
+    // Chosen on the seven registry scenes that the default has in no split.
+    let val = scenes(&all.manifest, "val_scenes");
+    let outside = [
+        "blender_city",
+        "blender_courtyard",
+        "blender_forest",
+        "blender_interior",
+        "blender_night",
+        "blender_studio",
+        "pmndrs_esplanade",
+    ];
+    assert_eq!(val, outside);
+    for key in ["train_scenes", "val_scenes", "test_scenes"] {
+        let d = scenes(&default.manifest, key);
+        assert!(val.iter().all(|s| !d.contains(s)), "default's {key}");
+    }
+    assert!(scenes(&all.manifest, "test_scenes").is_empty());
+    // The gate was fitted on frames of all 63 scenes predicted by models that did not see
+    // them, and its good-prior bins hold with the scene margin there.
+    let bins = all.manifest["gate_calibration"]["good_prior_bins"]
+        .as_array()
+        .unwrap();
+    assert_eq!(bins.len(), 2);
+    for b in bins {
+        assert_eq!(b["scenes"], 63, "{b}");
+        assert!(b["upper_deg"].as_f64().unwrap() <= 0.0, "{b}");
+    }
+    // A spatial neck: the 7×7 map reduced to 32 channels, not the pooled 1280.
+    assert_eq!(all.manifest["dims"]["features"], 1568);
+    assert_eq!(all.manifest["training"]["neck_channels"], 32);
+    // Both blobs load (checksums, dimensions) and agree with the manifest.
+    let model = Model::load(&models().join("all-scenes")).unwrap();
+    assert_eq!(model.feature_dim(), 1568);
 }
