@@ -171,25 +171,34 @@ fn demo_runs_end_to_end_and_predict_answers() {
     }
     let csv_path = out.path().join("corrupted-priors.csv");
     std::fs::write(&csv_path, priors).unwrap();
-    let batch = gravcal()
-        .arg("predict")
-        .arg("--image")
-        .arg(&rgb)
-        .arg("--priors")
-        .arg(&csv_path)
-        .args(["--camera", &camera])
-        .output()
-        .unwrap();
-    assert!(
-        batch.status.success(),
-        "{}",
-        String::from_utf8_lossy(&batch.stderr)
-    );
-    let answers: Vec<serde_json::Value> = String::from_utf8_lossy(&batch.stdout)
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
-    assert_eq!(answers.len(), 12);
+    // One answer per frame of the folder; `model`: `--model`, else the default.
+    let predict_batch = |model: Option<std::path::PathBuf>| -> Vec<serde_json::Value> {
+        let mut cmd = gravcal();
+        cmd.arg("predict");
+        if let Some(m) = model {
+            cmd.arg("--model").arg(m);
+        }
+        let batch = cmd
+            .arg("--image")
+            .arg(&rgb)
+            .arg("--priors")
+            .arg(&csv_path)
+            .args(["--camera", &camera])
+            .output()
+            .unwrap();
+        assert!(
+            batch.status.success(),
+            "{}",
+            String::from_utf8_lossy(&batch.stderr)
+        );
+        let answers: Vec<serde_json::Value> = String::from_utf8_lossy(&batch.stdout)
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(answers.len(), 12);
+        answers
+    };
+    let answers = predict_batch(None);
     let (mut prior_sum, mut out_sum, mut closer) = (0.0, 0.0, 0);
     for a in &answers {
         let (pe, oe) = (
@@ -219,22 +228,7 @@ fn demo_runs_end_to_end_and_predict_answers() {
     // graph): its image estimate, which the corrupted prior does not touch, is far better than
     // chance on this scene (measured 13.5° mean; it chose its epoch on this scene's sessions but
     // never trained on it).
-    let all_scenes = gravcal()
-        .arg("predict")
-        .arg("--model")
-        .arg(gravcal_host::model::all_scenes_model_dir())
-        .arg("--image")
-        .arg(&rgb)
-        .arg("--priors")
-        .arg(&csv_path)
-        .args(["--camera", &camera])
-        .output()
-        .unwrap();
-    assert!(
-        all_scenes.status.success(),
-        "{}",
-        String::from_utf8_lossy(&all_scenes.stderr)
-    );
+    let all_scenes = predict_batch(Some(gravcal_host::model::all_scenes_model_dir()));
     let truth: std::collections::HashMap<String, [f64; 3]> = csv::Reader::from_path(&csv_path)
         .unwrap()
         .records()
@@ -244,10 +238,9 @@ fn demo_runs_end_to_end_and_predict_answers() {
             (r[0].to_string(), [v(4), v(5), v(6)])
         })
         .collect();
-    let img_errors: Vec<f64> = String::from_utf8_lossy(&all_scenes.stdout)
-        .lines()
-        .map(|l| {
-            let a: serde_json::Value = serde_json::from_str(l).unwrap();
+    let img_errors: Vec<f64> = all_scenes
+        .iter()
+        .map(|a| {
             let name = std::path::Path::new(a["image"].as_str().unwrap())
                 .file_name()
                 .unwrap()
@@ -262,7 +255,6 @@ fn demo_runs_end_to_end_and_predict_answers() {
             gravcal_host::predict::angle_deg(&[g[0], g[1], g[2]], &truth[&name])
         })
         .collect();
-    assert_eq!(img_errors.len(), 12);
     let mean = img_errors.iter().sum::<f64>() / 12.0;
     eprintln!("models/all-scenes on the same frames: image-only mean error {mean:.2}°");
     assert!(
