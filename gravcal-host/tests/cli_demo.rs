@@ -4,6 +4,13 @@ mod common;
 
 use std::process::Command;
 
+/// A JSON array of three numbers (a gravity vector of `predict`'s output).
+fn vec3(v: &serde_json::Value) -> [f64; 3] {
+    let a = v.as_array().unwrap_or_else(|| panic!("not an array: {v}"));
+    assert_eq!(a.len(), 3, "{v}");
+    [0, 1, 2].map(|i| a[i].as_f64().unwrap())
+}
+
 fn gravcal() -> Command {
     Command::new(env!("CARGO_BIN_EXE_gravcal"))
 }
@@ -87,12 +94,7 @@ fn demo_runs_end_to_end_and_predict_answers() {
     let json: serde_json::Value = serde_json::from_slice(&p.stdout).unwrap();
     let tau = json["tau"].as_f64().unwrap();
     assert!((0.0..=1.0).contains(&tau));
-    let g: Vec<f64> = json["g_fused"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
+    let g = vec3(&json["g_fused"]);
     assert!((g.iter().map(|v| v * v).sum::<f64>().sqrt() - 1.0).abs() < 1e-5);
     // The stored prior error and the CLI's agree (same label, same prior).
     let err = json["prior_error_deg"].as_f64().unwrap();
@@ -246,13 +248,7 @@ fn demo_runs_end_to_end_and_predict_answers() {
                 .unwrap()
                 .to_string_lossy()
                 .to_string();
-            let g: Vec<f64> = a["g_img"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|v| v.as_f64().unwrap())
-                .collect();
-            gravcal_host::predict::angle_deg(&[g[0], g[1], g[2]], &truth[&name])
+            gravcal_host::predict::angle_deg(&vec3(&a["g_img"]), &truth[&name])
         })
         .collect();
     let mean = img_errors.iter().sum::<f64>() / 12.0;
@@ -277,15 +273,7 @@ fn demo_runs_end_to_end_and_predict_answers() {
         assert!(p.status.success(), "{}", String::from_utf8_lossy(&p.stderr));
         let json: serde_json::Value = serde_json::from_slice(&p.stdout).unwrap();
         ["g_fused", "g_img", "g_corr"]
-            .map(|k| {
-                let v: Vec<f64> = json[k]
-                    .as_array()
-                    .unwrap()
-                    .iter()
-                    .map(|v| v.as_f64().unwrap())
-                    .collect();
-                [v[0], v[1], v[2]]
-            })
+            .map(|k| vec3(&json[k]))
             .to_vec()
     };
     let a = tta(&row.image, row.prior_x);
